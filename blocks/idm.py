@@ -53,7 +53,7 @@ from .ikm import ORDERS, check_robot, unit_vector
 from .params import BlockParams, Layout, as_vector
 from .plant import JOINT_STIFFNESS
 from .robot import (GRAVITY, PUMA560, ROBOT_VECTOR_SIZE, RobotModel,
-                    rnea_pose, wrist_jacobian_pose)
+                    rnea_pose)
 from .system import KernelSystem, signals
 
 __all__ = ["IDMParams", "idm", "idm_output"]
@@ -119,13 +119,8 @@ _NORMAL, _G, _H = (_L.start["normal"], _L.start["gravity"],
 def _bracket(p, q, dq, ddq, force):
     """``M q'' + C q' + G + J^T n F`` of the nominal model."""
     robot = p[_ROBOT:_ROBOT + ROBOT_VECTOR_SIZE]
-    torque = rnea_pose(robot, 0.0, q, dq, ddq, p[_G:_G + 3])
-    jac = wrist_jacobian_pose(robot, q)
-    normal = p[_NORMAL:_NORMAL + 3]
-    for i in range(3):
-        torque[i] += force * (jac[0, i] * normal[0] + jac[1, i] * normal[1]
-                              + jac[2, i] * normal[2])
-    return torque
+    return rnea_pose(robot, 0.0, q, dq, ddq, p[_G:_G + 3],
+                     force * p[_NORMAL:_NORMAL + 3])
 
 
 @njit(cache=True)

@@ -35,7 +35,7 @@ from numba import njit
 from .params import BlockParams, Layout, as_vector, check_choice
 from .robot import (IK_OK, PUMA560, ROBOT_VECTOR_SIZE, RobotModel,
                     inverse_kinematics, inverse_kinematics_pose,
-                    jacobian_condition, wrist_jacobian_pose,
+                    jacobian_condition, solve3, wrist_jacobian_pose,
                     wrist_position_jet)
 from .system import KernelSystem, signals
 
@@ -127,6 +127,14 @@ _NORMAL = _L.start["normal"]
 
 
 @njit(cache=True)
+def _any_nonzero(values):
+    for value in values:
+        if value != 0.0:
+            return True
+    return False
+
+
+@njit(cache=True)
 def ikm_output(t, x, u, p):
     """Outputs ``q_d`` and its derivatives 1 to 4 (15 values).
 
@@ -159,37 +167,40 @@ def ikm_output(t, x, u, p):
     shoulder-offset cylinder), so for them the kernel returns zeros rather
     than NaN, which would poison that first sweep of every step.
     """
-    if (u == 0.0).all():
-        return np.zeros(15)
+    y = np.zeros(15)
+    if not _any_nonzero(u):
+        return y
     robot = p[_ROBOT:_ROBOT + ROBOT_VECTOR_SIZE]
     normal = p[_NORMAL:_NORMAL + 3]
-    target = np.empty((3, 5))
+    # Normalised Taylor coefficients of x_cd, then of q_d.
+    work = np.zeros((2, 3, 5))
+    target, jet = work[0], work[1]
     for k in range(5):
-        target[:, k] = ((u[3 * k:3 * k + 3] + u[15 + k] * normal)
-                        / _FACTORIAL[k])
-    y = np.full(15, np.nan)
-    q0, status = inverse_kinematics_pose(robot, target[:, 0].copy(),
+        for i in range(3):
+            target[i, k] = ((u[3 * k + i] + u[15 + k] * normal[i])
+                            / _FACTORIAL[k])
+    q0, status = inverse_kinematics_pose(robot, target[:, 0],
                                          p[_RIGHT] > 0.5, p[_ELBOW] > 0.5)
     if status != IK_OK:
+        y[:] = np.nan
         return y
     jac = wrist_jacobian_pose(robot, q0)
-    if not abs(np.linalg.det(jac)) > 0.0:
-        # Exactly singular (arm fully stretched): solve would raise.
-        return y
-    jet = np.zeros((3, 5))
     jet[:, 0] = q0
-    # At order 1 the rest is zero: X_1 = J_0 q_1.
-    jet[:, 1] = np.linalg.solve(jac, target[:, 1])
+    # At order 1 the rest is zero: X_1 = J_0 q_1. An exactly singular J_0
+    # (arm fully stretched) gives NaN.
+    jet[:, 1] = solve3(jac, target[:, 1])
     for k in range(2, 5):
-        # Coefficient k of p along the jet truncated before q_k: all of p's
-        # order-k term except J_0 q_k.
-        trial = np.zeros((3, k + 1))
-        trial[:, :k] = jet[:, :k]
-        rest = wrist_position_jet(robot, trial)[:, k]
-        jet[:, k] = np.linalg.solve(jac, target[:, k] - rest)
+        # Coefficient k of p along the jet truncated before q_k (zero from
+        # k on): all of p's order-k term except J_0 q_k.
+        rest = wrist_position_jet(robot, jet[:, :k + 1])
+        for i in range(3):
+            target[i, k] -= rest[i, k]
+        jet[:, k] = solve3(jac, target[:, k])
     for k in range(5):
-        y[3 * k:3 * k + 3] = _FACTORIAL[k] * jet[:, k]
+        for i in range(3):
+            y[3 * k + i] = _FACTORIAL[k] * jet[i, k]
     return y
+
 
 
 def check_path(params, path, penetration_range=(-0.05, 0.05)):

@@ -40,8 +40,8 @@ from numba import njit
 
 from .params import BlockParams, Layout, as_vector
 from .plant import JOINT_STIFFNESS, MOTOR_INERTIA
-from .robot import (GRAVITY, PUMA560, ROBOT_VECTOR_SIZE, RobotModel,
-                    forward_dynamics_pose, wrist_jacobian_pose)
+from .robot import (GRAVITY, PUMA560, ROBOT_VECTOR_SIZE, RobotModel, dot3,
+                    forward_dynamics_pose)
 from .system import KernelSystem, signals
 
 __all__ = ["ObserverParams", "high_gain_observer", "observer_update",
@@ -183,10 +183,10 @@ def _saturated(theta, q_hat, dq_hat, p):
     deflection = theta - q_hat
     speed = dq_hat.copy()
     if p[_SAT] != 0.0:
-        size = math.sqrt(deflection @ deflection)
+        size = math.sqrt(dot3(deflection, deflection))
         if size > p[_NS]:
             deflection = deflection * (p[_NS] / size)
-        size = math.sqrt(speed @ speed)
+        size = math.sqrt(dot3(speed, speed))
         if size > p[_MS]:
             speed = speed * (p[_MS] / size)
     return theta - deflection, speed
@@ -211,10 +211,9 @@ def observer_update(t, x, u, p):
     stiffness, inertia = p[_K:_K + 3], p[_B:_B + 3]
     robot = p[_ROBOT:_ROBOT + ROBOT_VECTOR_SIZE]
     q_bar, dq_bar = _saturated(theta, q_hat, dq_hat, p)
-    jac = wrist_jacobian_pose(robot, q_bar)
-    psi = forward_dynamics_pose(
-        robot, 0.0, q_bar, dq_bar,
-        stiffness * (theta - q_bar) - jac.T @ force, p[_G:_G + 3])
+    psi = forward_dynamics_pose(robot, 0.0, q_bar, dq_bar,
+                                stiffness * (theta - q_bar), p[_G:_G + 3],
+                                force)
     # Kbar_G (y2 - B^-1 K zhat1) = K_G K^-1 B (y2 - B^-1 K zhat1)
     innovation = (inertia / stiffness) * dtheta - z1_hat
     gain = p[_GAIN]

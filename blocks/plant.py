@@ -24,8 +24,7 @@ from numba import njit
 
 from .params import BlockParams, Layout, as_vector
 from .robot import (GRAVITY, PUMA560, ROBOT_VECTOR_SIZE, RobotModel,
-                    forward_dynamics_pose, wrist_jacobian_pose,
-                    wrist_velocity_pose)
+                    forward_dynamics_pose, wrist_velocity_pose)
 from .system import KernelSystem, signals
 
 __all__ = ["PlantParams", "JOINT_STIFFNESS", "MOTOR_INERTIA",
@@ -140,23 +139,21 @@ def plant_update(t, x, u, p):
     p : ndarray
         :meth:`PlantParams.pack`.
     """
-    q, dq, theta, dtheta = x[0:3], x[3:6], x[6:9], x[9:12]
-    tau, force = u[0:3], u[3:6]
+    q, dq, dtheta = x[0:3], x[3:6], x[9:12]
     robot = p[_ROBOT:_ROBOT + ROBOT_VECTOR_SIZE]
-    spring = (p[_K:_K + 3] * (theta - q)
-              + p[_DAMP:_DAMP + 3] * (dtheta - dq))
-    jac = wrist_jacobian_pose(robot, q)
-    ddq = forward_dynamics_pose(robot, _payload(t, p), q, dq,
-                                spring - jac.T @ force, p[_G:_G + 3])
-    friction = p[_FV:_FV + 3] * dtheta
-    for i in range(3):
-        friction[i] += p[_FC + i] * math.tanh(dtheta[i] / p[_VC])
-    ddtheta = (tau - spring - friction) / p[_B:_B + 3]
     dx = np.empty(12)
-    dx[0:3] = dq
-    dx[3:6] = ddq
-    dx[6:9] = dtheta
-    dx[9:12] = ddtheta
+    spring = dx[9:12]
+    for i in range(3):
+        spring[i] = (p[_K + i] * (x[6 + i] - q[i])
+                     + p[_DAMP + i] * (dtheta[i] - dq[i]))
+    dx[3:6] = forward_dynamics_pose(robot, _payload(t, p), q, dq, spring,
+                                    p[_G:_G + 3], u[3:6])
+    for i in range(3):
+        friction = (p[_FV + i] * dtheta[i]
+                    + p[_FC + i] * math.tanh(dtheta[i] / p[_VC]))
+        dx[9 + i] = (u[i] - spring[i] - friction) / p[_B + i]
+        dx[i] = dq[i]
+        dx[6 + i] = dtheta[i]
     return dx
 
 

@@ -6,13 +6,15 @@ default of design.md section 2. Joints 4 to 6 are locked at zero, so links
 4 to 6 ride on link 3 and are lumped into it once, when the model is made.
 
 The dynamics come from one recursive Newton-Euler pass (:func:`rnea_pose`),
-which gives ``M(q) ddq + C(q, dq) dq + G(q)`` in one sweep; the mass matrix,
-the Coriolis vector and gravity are that pass with parts switched off. The
-kinematics of the contact point (the wrist centre) are evaluated on
-truncated Taylor series ("jets"), so that one function gives the position,
-the velocity ``J dq``, the Jacobian, ``J'(q, dq) dq`` and, in
-:mod:`flexforce.blocks.ikm`, exact fourth derivatives of the inverse
-kinematics.
+which gives ``M(q) ddq + C(q, dq) dq + G(q) + J(q)^T f`` in one sweep (f,
+a force at the wrist centre, enters the backward sweep); the mass matrix,
+the Coriolis vector, gravity and the contact torques are that pass with
+parts switched off. The kinematics of the contact point (the wrist
+centre) are evaluated on truncated Taylor series ("jets"), so that one
+function gives the position, the velocity ``J dq``, ``J'(q, dq) dq`` and,
+in :mod:`flexforce.blocks.ikm`, exact fourth derivatives of the inverse
+kinematics; the Jacobian matrix itself comes from the DH frames in one
+sweep.
 
 Every ``*_pose`` function is compiled with numba and works on one pose;
 the public functions take ``q`` of shape ``(..., 3)`` and loop over the
@@ -214,38 +216,15 @@ d1 = 0.67183 m). Link inertias only; the reflected motor inertias
 # --------------------------------------------------------------------------
 
 # numba sends ``@`` on 3x3 arrays to BLAS, whose call overhead is a hundred
-# times the arithmetic; these loops keep the kernels in registers.
-
-@njit(cache=True)
-def cross3(a, b):
-    """Cross product of two 3-vectors."""
-    return np.array([a[1] * b[2] - a[2] * b[1],
-                     a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
-
+# times the arithmetic, and every small array it allocates costs as much as
+# a Newton-Euler link; so these kernels work in loops on a few arrays made
+# once per call and shared by the passes that need them (four for one
+# forward-dynamics call).
 
 @njit(cache=True)
 def dot3(a, b):
     """Dot product of two 3-vectors."""
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-@njit(cache=True)
-def matvec3(m, v):
-    """``m @ v`` for a 3x3 matrix."""
-    out = np.empty(3)
-    for i in range(3):
-        out[i] = m[i, 0] * v[0] + m[i, 1] * v[1] + m[i, 2] * v[2]
-    return out
-
-
-@njit(cache=True)
-def tmatvec3(m, v):
-    """``m.T @ v`` for a 3x3 matrix."""
-    out = np.empty(3)
-    for i in range(3):
-        out[i] = m[0, i] * v[0] + m[1, i] * v[1] + m[2, i] * v[2]
-    return out
 
 
 @njit(cache=True)
@@ -272,73 +251,195 @@ def solve3(m, b):
 
 
 @njit(cache=True)
-def _link_mass_properties(robot, payload, k, com, inertia):
-    """Mass of link k; its centre and inertia written into `com`, `inertia`.
+def _fill_frames(robot, q, frames):
+    """DH frames of one pose into `frames`, shape (3, 4, 3).
 
-    The payload, a point mass at the wrist centre ((0, 0, d4) in frame 3),
-    is folded into link 3: the inertia moves to the new centre of mass by
-    the parallel-axis theorem.
+    ``frames[k, :3]`` is the rotation R_k from frame k to frame k-1 and
+    ``frames[k, 3]`` the origin of frame k seen from frame k-1, in frame k
+    coordinates (``p*`` of Luh, Walker and Paul).
     """
-    base = _INERTIA + 6 * k
-    inertia[0, 0], inertia[1, 1] = robot[base], robot[base + 1]
-    inertia[2, 2] = robot[base + 2]
-    inertia[0, 1] = inertia[1, 0] = robot[base + 3]
-    inertia[1, 2] = inertia[2, 1] = robot[base + 4]
-    inertia[0, 2] = inertia[2, 0] = robot[base + 5]
-    mass = robot[_MASS + k]
-    for i in range(3):
-        com[i] = robot[_COM + 3 * k + i]
-    if k != 2 or payload == 0.0:
-        return mass
-    total = mass + payload
-    point_z = robot[_D4]
-    new_com = np.empty(3)
-    for i in range(3):
-        new_com[i] = mass * com[i] / total
-    new_com[2] += payload * point_z / total
-    r_link = np.empty(3)
-    r_point = np.empty(3)
-    for i in range(3):
-        r_link[i] = com[i] - new_com[i]
-        r_point[i] = -new_com[i]
-    r_point[2] += point_z
-    for body_mass, r in ((mass, r_link), (payload, r_point)):
-        rr = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+    for k in range(3):
+        ct, st = math.cos(q[k]), math.sin(q[k])
+        alpha = robot[_ALPHA + k]
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        a, d = robot[_A + k], robot[_D + k]
+        rot = frames[k]
+        rot[0, 0], rot[0, 1], rot[0, 2] = ct, -st * ca, st * sa
+        rot[1, 0], rot[1, 1], rot[1, 2] = st, ct * ca, -ct * sa
+        rot[2, 0], rot[2, 1], rot[2, 2] = 0.0, sa, ca
+        rot[3, 0], rot[3, 1], rot[3, 2] = a, d * sa, d * ca
+
+
+@njit(cache=True)
+def _add_point_inertia(inertia, mass, r0, r1, r2):
+    """``inertia += mass (|r|^2 E - r r^T)``: parallel-axis shift by r."""
+    rr = r0 * r0 + r1 * r1 + r2 * r2
+    inertia[0, 0] += mass * (rr - r0 * r0)
+    inertia[1, 1] += mass * (rr - r1 * r1)
+    inertia[2, 2] += mass * (rr - r2 * r2)
+    inertia[0, 1] -= mass * r0 * r1
+    inertia[1, 0] -= mass * r0 * r1
+    inertia[1, 2] -= mass * r1 * r2
+    inertia[2, 1] -= mass * r1 * r2
+    inertia[0, 2] -= mass * r0 * r2
+    inertia[2, 0] -= mass * r0 * r2
+
+
+@njit(cache=True)
+def _fill_bodies(robot, payload, bodies):
+    """Link mass properties into `bodies`, shape (3, 5, 3).
+
+    ``bodies[k, 0]`` is the centre of mass of link k, ``bodies[k, 1:4]``
+    its inertia about that centre (frame k) and ``bodies[k, 4, 0]`` its
+    mass. The payload, a point mass at the wrist centre ((0, 0, d4) in
+    frame 3), is folded into link 3: the inertia moves to the new centre
+    of mass by the parallel-axis theorem.
+    """
+    for k in range(3):
+        base = _INERTIA + 6 * k
+        inertia = bodies[k, 1:4]
+        inertia[0, 0], inertia[1, 1] = robot[base], robot[base + 1]
+        inertia[2, 2] = robot[base + 2]
+        inertia[0, 1] = inertia[1, 0] = robot[base + 3]
+        inertia[1, 2] = inertia[2, 1] = robot[base + 4]
+        inertia[0, 2] = inertia[2, 0] = robot[base + 5]
         for i in range(3):
-            for j in range(3):
-                inertia[i, j] += body_mass * ((rr if i == j else 0.0)
-                                              - r[i] * r[j])
-    for i in range(3):
-        com[i] = new_com[i]
-    return total
+            bodies[k, 0, i] = robot[_COM + 3 * k + i]
+        bodies[k, 4, 0] = robot[_MASS + k]
+        bodies[k, 4, 1] = bodies[k, 4, 2] = 0.0
+    if payload == 0.0:
+        return
+    com, inertia = bodies[2, 0], bodies[2, 1:4]
+    mass, point_z = bodies[2, 4, 0], robot[_D4]
+    total = mass + payload
+    c0, c1 = mass * com[0] / total, mass * com[1] / total
+    c2 = (mass * com[2] + payload * point_z) / total
+    _add_point_inertia(inertia, mass, com[0] - c0, com[1] - c1, com[2] - c2)
+    _add_point_inertia(inertia, payload, -c0, -c1, point_z - c2)
+    com[0], com[1], com[2] = c0, c1, c2
+    bodies[2, 4, 0] = total
+
+
+# Vectors of the Newton-Euler pass are tuples, which stay in registers;
+# array views would each cost a reference count.
+
+@njit(cache=True)
+def _cross(a, b):
+    """``a x b`` of two 3-tuples."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0])
 
 
 @njit(cache=True)
-def _cross_add(a, b, scale, out):
-    """``out += scale * (a x b)`` for 3-vectors, in place."""
-    out[0] += scale * (a[1] * b[2] - a[2] * b[1])
-    out[1] += scale * (a[2] * b[0] - a[0] * b[2])
-    out[2] += scale * (a[0] * b[1] - a[1] * b[0])
+def _add3(a, b, c):
+    """``a + b + c`` of 3-tuples."""
+    return (a[0] + b[0] + c[0], a[1] + b[1] + c[1], a[2] + b[2] + c[2])
 
 
 @njit(cache=True)
-def _rotate_into(m, v, out, transpose):
-    """``out = m @ v`` (or ``m.T @ v``) for a 3x3 matrix, in place."""
-    for i in range(3):
-        if transpose:
-            out[i] = m[0, i] * v[0] + m[1, i] * v[1] + m[2, i] * v[2]
-        else:
-            out[i] = m[i, 0] * v[0] + m[i, 1] * v[1] + m[i, 2] * v[2]
+def _rotate(frames, k, v):
+    """``R_k v``: a frame-k vector in frame k-1."""
+    return (frames[k, 0, 0] * v[0] + frames[k, 0, 1] * v[1]
+            + frames[k, 0, 2] * v[2],
+            frames[k, 1, 0] * v[0] + frames[k, 1, 1] * v[1]
+            + frames[k, 1, 2] * v[2],
+            frames[k, 2, 0] * v[0] + frames[k, 2, 1] * v[1]
+            + frames[k, 2, 2] * v[2])
 
 
 @njit(cache=True)
-def rnea_pose(robot, payload, q, dq, ddq, gravity_vector):
-    """Joint torques ``M(q) ddq + C(q, dq) dq + G(q)`` of one pose.
+def _rotate_back(frames, k, v):
+    """``R_k^T v``: a frame-(k-1) vector in frame k."""
+    return (frames[k, 0, 0] * v[0] + frames[k, 1, 0] * v[1]
+            + frames[k, 2, 0] * v[2],
+            frames[k, 0, 1] * v[0] + frames[k, 1, 1] * v[1]
+            + frames[k, 2, 1] * v[2],
+            frames[k, 0, 2] * v[0] + frames[k, 1, 2] * v[1]
+            + frames[k, 2, 2] * v[2])
 
-    Recursive Newton-Euler in link coordinates (standard DH): velocities
-    and accelerations go out from the base, forces and moments come back.
-    Written on preallocated 3-vectors, since small-array allocations would
-    cost more than the arithmetic.
+
+@njit(cache=True)
+def _inertia_times(bodies, k, v):
+    """``I_k v`` with the inertia of link k about its centre of mass."""
+    return (bodies[k, 1, 0] * v[0] + bodies[k, 1, 1] * v[1]
+            + bodies[k, 1, 2] * v[2],
+            bodies[k, 2, 0] * v[0] + bodies[k, 2, 1] * v[1]
+            + bodies[k, 2, 2] * v[2],
+            bodies[k, 3, 0] * v[0] + bodies[k, 3, 1] * v[1]
+            + bodies[k, 3, 2] * v[2])
+
+
+@njit(cache=True)
+def _row(array, k, i):
+    """``array[k, i]`` of a 3-D array as a 3-tuple."""
+    return (array[k, i, 0], array[k, i, 1], array[k, i, 2])
+
+
+# Rows of the scratch array of _newton_euler: the links' forces, then
+# their moments.
+_SCRATCH_ROWS = 6
+
+
+@njit(cache=True)
+def _newton_euler(robot, frames, bodies, dq, ddq, gravity_vector,
+                  wrist_force, scratch, tau):
+    """One Newton-Euler pass on filled frames and bodies, into `tau`.
+
+    Velocities and accelerations go out from the base, forces and moments
+    (about the origin of the previous frame) come back; the force the
+    wrist centre exerts on the environment enters link 3 at the start of
+    the backward sweep, which adds ``J(q)^T wrist_force``.
+    """
+    w = (0.0, 0.0, 0.0)
+    dw = (0.0, 0.0, 0.0)
+    dv = (-gravity_vector[0], -gravity_vector[1], -gravity_vector[2])
+    tip = (wrist_force[0], wrist_force[1], wrist_force[2])
+    for k in range(3):
+        # dw_k = R^T (dw + z ddq + w x z dq), w x z = (w_y, -w_x, 0).
+        dw = _rotate_back(frames, k, (dw[0] + w[1] * dq[k],
+                                      dw[1] - w[0] * dq[k], dw[2] + ddq[k]))
+        w = _rotate_back(frames, k, (w[0], w[1], w[2] + dq[k]))
+        # dv_k = dw x p* + w x (w x p*) + R^T dv.
+        pstar = _row(frames, k, 3)
+        dv = _add3(_rotate_back(frames, k, dv), _cross(dw, pstar),
+                   _cross(w, _cross(w, pstar)))
+        tip = _rotate_back(frames, k, tip)
+        # F = m (dw x s + w x (w x s) + dv),  N = I dw + w x (I w).
+        com, mass = _row(bodies, k, 0), bodies[k, 4, 0]
+        force = _add3(dv, _cross(dw, com), _cross(w, _cross(w, com)))
+        moment = _add3(_inertia_times(bodies, k, dw),
+                       _cross(w, _inertia_times(bodies, k, w)),
+                       (0.0, 0.0, 0.0))
+        for i in range(3):
+            scratch[k, i] = mass * force[i]
+            scratch[3 + k, i] = moment[i]
+    # The wrist centre is at p*_3 + (0, 0, d4) from the origin of frame 2.
+    f = tip
+    pstar = _row(frames, 2, 3)
+    n = _cross((pstar[0], pstar[1], pstar[2] + robot[_D4]), tip)
+    for k in range(2, -1, -1):
+        if k < 2:
+            # n = R (n + (R^T p*_k) x f),  f = R f.
+            lever = _rotate_back(frames, k + 1, _row(frames, k, 3))
+            n = _rotate(frames, k + 1, _add3(n, _cross(lever, f),
+                                             (0.0, 0.0, 0.0)))
+            f = _rotate(frames, k + 1, f)
+        force = (scratch[k, 0], scratch[k, 1], scratch[k, 2])
+        pstar, com = _row(frames, k, 3), _row(bodies, k, 0)
+        n = _add3(n, _cross((pstar[0] + com[0], pstar[1] + com[1],
+                             pstar[2] + com[2]), force),
+                  (scratch[3 + k, 0], scratch[3 + k, 1], scratch[3 + k, 2]))
+        f = _add3(f, force, (0.0, 0.0, 0.0))
+        # z_{k-1} in frame k is the last row of R_k.
+        tau[k] = (n[0] * frames[k, 2, 0] + n[1] * frames[k, 2, 1]
+                  + n[2] * frames[k, 2, 2])
+
+
+@njit(cache=True)
+def rnea_pose(robot, payload, q, dq, ddq, gravity_vector, wrist_force):
+    """Joint torques ``M(q) ddq + C(q, dq) dq + G(q) + J(q)^T f`` of one pose.
+
+    Recursive Newton-Euler in link coordinates (standard DH).
 
     Parameters
     ----------
@@ -350,118 +451,75 @@ def rnea_pose(robot, payload, q, dq, ddq, gravity_vector):
         Joint angles, rates and accelerations.
     gravity_vector : ndarray, shape (3,)
         Gravity in the base frame; zeros switch G off.
+    wrist_force : ndarray, shape (3,)
+        Force f that the wrist centre exerts on the environment, base
+        frame, N (as the Robotics Toolbox's ``fext``); zeros for none.
 
     Returns
     -------
     ndarray, shape (3,)
     """
-    rotations = np.empty((3, 3, 3))
-    offsets = np.empty((3, 3))
-    coms = np.empty((3, 3))
-    forces = np.empty((3, 3))
-    moments = np.empty((3, 3))
-    inertia = np.empty((3, 3))
-    w = np.zeros(3)
-    dw = np.zeros(3)
-    dv = np.empty(3)
-    tmp = np.empty(3)
-    tmp2 = np.empty(3)
-    for i in range(3):
-        dv[i] = -gravity_vector[i]
-    for k in range(3):
-        ct, st = math.cos(q[k]), math.sin(q[k])
-        alpha = robot[_ALPHA + k]
-        ca, sa = math.cos(alpha), math.sin(alpha)
-        a, d = robot[_A + k], robot[_D + k]
-        rot = rotations[k]
-        rot[0, 0], rot[0, 1], rot[0, 2] = ct, -st * ca, st * sa
-        rot[1, 0], rot[1, 1], rot[1, 2] = st, ct * ca, -ct * sa
-        rot[2, 0], rot[2, 1], rot[2, 2] = 0.0, sa, ca
-        # Origin of frame k seen from frame k-1, in frame k coordinates.
-        pstar = offsets[k]
-        pstar[0], pstar[1], pstar[2] = a, d * sa, d * ca
-        # dw_k = R^T (dw + z ddq + w x z dq), w x z = (w_y, -w_x, 0).
-        tmp[0] = dw[0] + w[1] * dq[k]
-        tmp[1] = dw[1] - w[0] * dq[k]
-        tmp[2] = dw[2] + ddq[k]
-        _rotate_into(rot, tmp, dw, True)
-        w[2] += dq[k]
-        _rotate_into(rot, w, tmp, True)
-        w[:] = tmp
-        # dv_k = dw x p* + w x (w x p*) + R^T dv.
-        _rotate_into(rot, dv, tmp, True)
-        dv[:] = tmp
-        _cross_add(dw, pstar, 1.0, dv)
-        tmp[:] = 0.0
-        _cross_add(w, pstar, 1.0, tmp)
-        _cross_add(w, tmp, 1.0, dv)
-        com = coms[k]
-        mass = _link_mass_properties(robot, payload, k, com, inertia)
-        # F = m (dw x s + w x (w x s) + dv),  N = I dw + w x (I w).
-        force = forces[k]
-        force[:] = dv
-        _cross_add(dw, com, 1.0, force)
-        tmp[:] = 0.0
-        _cross_add(w, com, 1.0, tmp)
-        _cross_add(w, tmp, 1.0, force)
-        for i in range(3):
-            force[i] *= mass
-        moment = moments[k]
-        _rotate_into(inertia, dw, moment, False)
-        _rotate_into(inertia, w, tmp, False)
-        _cross_add(w, tmp, 1.0, moment)
+    frames = np.empty((3, 4, 3))
+    bodies = np.empty((3, 5, 3))
+    scratch = np.empty((_SCRATCH_ROWS, 3))
     tau = np.empty(3)
-    f = np.zeros(3)
-    n = np.zeros(3)
-    for k in range(2, -1, -1):
-        if k < 2:
-            rot_next = rotations[k + 1]
-            # n = R (n + (R^T p*_k) x f),  f = R f.
-            _rotate_into(rot_next, offsets[k], tmp, True)
-            _cross_add(tmp, f, 1.0, n)
-            _rotate_into(rot_next, n, tmp, False)
-            n[:] = tmp
-            _rotate_into(rot_next, f, tmp, False)
-            f[:] = tmp
-        for i in range(3):
-            tmp2[i] = offsets[k, i] + coms[k, i]
-        _cross_add(tmp2, forces[k], 1.0, n)
-        for i in range(3):
-            n[i] += moments[k, i]
-            f[i] += forces[k, i]
-        # z_{k-1} in frame k is the last row of R_k.
-        tau[k] = dot3(n, rotations[k, 2])
+    _fill_frames(robot, q, frames)
+    _fill_bodies(robot, payload, bodies)
+    _newton_euler(robot, frames, bodies, dq, ddq, gravity_vector,
+                  wrist_force, scratch, tau)
     return tau
+
+
+@njit(cache=True)
+def _mass_matrix_into(robot, frames, bodies, scratch, mass):
+    """M(q) of filled frames and bodies into `mass`: one pass per column."""
+    zero, unit, column = scratch[_SCRATCH_ROWS], scratch[_SCRATCH_ROWS + 1], \
+        scratch[_SCRATCH_ROWS + 2]
+    zero[:] = 0.0
+    for j in range(3):
+        unit[:] = 0.0
+        unit[j] = 1.0
+        _newton_euler(robot, frames, bodies, zero, unit, zero, zero,
+                      scratch, column)
+        for i in range(3):
+            mass[i, j] = column[i]
 
 
 @njit(cache=True)
 def mass_matrix_pose(robot, payload, q):
     """Link inertia matrix M(q) of one pose, shape (3, 3)."""
-    out = np.empty((3, 3))
-    zero = np.zeros(3)
-    for j in range(3):
-        unit = np.zeros(3)
-        unit[j] = 1.0
-        out[:, j] = rnea_pose(robot, payload, q, zero, unit, zero)
-    return out
+    frames = np.empty((3, 4, 3))
+    bodies = np.empty((3, 5, 3))
+    scratch = np.empty((_SCRATCH_ROWS + 3, 3))
+    mass = np.empty((3, 3))
+    _fill_frames(robot, q, frames)
+    _fill_bodies(robot, payload, bodies)
+    _mass_matrix_into(robot, frames, bodies, scratch, mass)
+    return mass
 
 
 @njit(cache=True)
-def bias_pose(robot, payload, q, dq, gravity_vector):
-    """``C(q, dq) dq + G(q)`` of one pose."""
-    return rnea_pose(robot, payload, q, dq, np.zeros(3), gravity_vector)
+def forward_dynamics_pose(robot, payload, q, dq, torque, gravity_vector,
+                          wrist_force):
+    """Link accelerations ``M^-1 (torque - C dq - G - J^T f)`` of one pose.
 
-
-@njit(cache=True)
-def forward_dynamics_pose(robot, payload, q, dq, torque, gravity_vector):
-    """Link accelerations ``M^-1 (torque - C dq - G)`` of one pose.
-
-    Non-finite inputs give NaN rather than an error: a kernel cannot
-    raise inside a compiled loop, and the simulators' divergence checks
-    stop the run on the NaN.
+    `wrist_force` is the force the wrist centre exerts on the environment,
+    as in :func:`rnea_pose`. Non-finite inputs give NaN rather than an
+    error: a kernel cannot raise inside a compiled loop, and the
+    simulators' divergence checks stop the run on the NaN.
     """
-    mass = mass_matrix_pose(robot, payload, q)
-    rhs = torque - bias_pose(robot, payload, q, dq, gravity_vector)
+    frames = np.empty((3, 4, 3))
+    bodies = np.empty((3, 5, 3))
+    scratch = np.empty((_SCRATCH_ROWS + 3, 3))
+    mass = np.empty((3, 3))
+    rhs = np.empty(3)
+    _fill_frames(robot, q, frames)
+    _fill_bodies(robot, payload, bodies)
+    _mass_matrix_into(robot, frames, bodies, scratch, mass)
+    _newton_euler(robot, frames, bodies, dq, scratch[_SCRATCH_ROWS],
+                  gravity_vector, wrist_force, scratch, rhs)
+    for i in range(3):
+        rhs[i] = torque[i] - rhs[i]
     return solve3(mass, rhs)
 
 
@@ -505,12 +563,12 @@ def wrist_position_jet(robot, q_jet):
     # The transform so far as a 3x4 matrix of jets, times one DH link
     # A = [[c, -ca s, sa s, a c], [s, ca c, -sa c, a s], [0, sa, ca, d]]
     # at a time; the last "link" moves to the wrist centre (0, 0, d4).
-    frame = np.zeros((3, 4, order))
-    nxt = np.empty((3, 4, order))
+    work = np.zeros(26 * order)
+    frame = work[:12 * order].reshape((3, 4, order))
+    nxt = work[12 * order:24 * order].reshape((3, 4, order))
+    s, c = work[24 * order:25 * order], work[25 * order:]
     for i in range(3):
         frame[i, i, 0] = 1.0
-    s = np.zeros(order)
-    c = np.zeros(order)
     for k in range(4):
         if k < 3:
             alpha, a, d = robot[_ALPHA + k], robot[_A + k], robot[_D + k]
@@ -535,13 +593,13 @@ def wrist_position_jet(robot, q_jet):
                 nxt[i, 2, n] = sa * (fs - gc) + ca * third
                 nxt[i, 3, n] = a * (fc + gs) + d * third + frame[i, 3, n]
         frame, nxt = nxt, frame
-    return frame[:, 3, :].copy()
+    return frame[:, 3, :]
 
 
 @njit(cache=True)
 def wrist_position_pose(robot, q):
     """Wrist-centre position p(q) of one pose."""
-    return wrist_position_jet(robot, q.reshape(3, 1))[:, 0].copy()
+    return wrist_position_jet(robot, q.reshape(3, 1))[:, 0]
 
 
 @njit(cache=True)
@@ -551,19 +609,50 @@ def wrist_velocity_pose(robot, q, dq):
     jet[:, 0] = q
     jet[:, 1] = dq
     out = wrist_position_jet(robot, jet)
-    return out[:, 0].copy(), out[:, 1].copy()
+    return out[:, 0], out[:, 1]
 
 
 @njit(cache=True)
 def wrist_jacobian_pose(robot, q):
-    """Translational Jacobian J(q) of the wrist centre, shape (3, 3)."""
+    """Translational Jacobian J(q) of the wrist centre, shape (3, 3).
+
+    Column j is ``z_{j-1} x (p - o_{j-1})`` in the base frame (revolute
+    joints), from the DH frames of the Newton-Euler pass: one sweep
+    instead of one jet per column.
+    """
+    frames = np.empty((3, 4, 3))
+    _fill_frames(robot, q, frames)
+    # Rows: orientation of the frame reached so far (3), the next one (3),
+    # the joint axes z_0..z_2 (3), the joint origins o_0..o_2 (3), then
+    # the current origin.
+    work = np.zeros((13, 3))
+    rot, nxt, axes, origins, origin = (work[0:3], work[3:6], work[6:9],
+                                       work[9:12], work[12])
+    for i in range(3):
+        rot[i, i] = 1.0
+    for k in range(3):
+        for i in range(3):
+            axes[k, i] = rot[i, 2]
+            origins[k, i] = origin[i]
+        link = frames[k]
+        for i in range(3):
+            for j in range(3):
+                nxt[i, j] = (rot[i, 0] * link[0, j] + rot[i, 1] * link[1, j]
+                             + rot[i, 2] * link[2, j])
+        rot[:] = nxt
+        # frames[k, 3] is in frame k coordinates.
+        for i in range(3):
+            origin[i] += dot3(rot[i], link[3])
+    d4 = robot[_D4]
     jac = np.empty((3, 3))
-    jet = np.zeros((3, 2))
-    jet[:, 0] = q
     for j in range(3):
-        jet[:, 1] = 0.0
-        jet[j, 1] = 1.0
-        jac[:, j] = wrist_position_jet(robot, jet)[:, 1]
+        r0 = origin[0] + d4 * rot[0, 2] - origins[j, 0]
+        r1 = origin[1] + d4 * rot[1, 2] - origins[j, 1]
+        r2 = origin[2] + d4 * rot[2, 2] - origins[j, 2]
+        z = axes[j]
+        jac[0, j] = z[1] * r2 - z[2] * r1
+        jac[1, j] = z[2] * r0 - z[0] * r2
+        jac[2, j] = z[0] * r1 - z[1] * r0
     return jac
 
 
@@ -593,7 +682,8 @@ def inverse_kinematics_pose(robot, p, right, elbow_up):
     d1, a2, a3 = robot[_D + 0], robot[_A + 1], robot[_A + 2]
     d3, d4 = robot[_D + 2], robot[_D4]
     q = np.full(3, np.nan)
-    if not np.all(np.isfinite(p)):
+    if not (math.isfinite(p[0]) and math.isfinite(p[1])
+            and math.isfinite(p[2])):
         return q, IK_NOT_FINITE
     planar_sq = p[0] * p[0] + p[1] * p[1] - d3 * d3
     if planar_sq < 0.0:
@@ -653,11 +743,11 @@ def _flatten(*arrays):
 
 
 @njit(cache=True)
-def _rnea_batch(robot, payload, q, dq, ddq, gravity_vector):
+def _rnea_batch(robot, payload, q, dq, ddq, gravity_vector, wrist_force):
     out = np.empty_like(q)
     for i in range(q.shape[0]):
         out[i] = rnea_pose(robot, payload[i], q[i], dq[i], ddq[i],
-                           gravity_vector)
+                           gravity_vector, wrist_force[i])
     return out
 
 
@@ -670,11 +760,13 @@ def _mass_matrix_batch(robot, payload, q):
 
 
 @njit(cache=True)
-def _forward_dynamics_batch(robot, payload, q, dq, torque, gravity_vector):
+def _forward_dynamics_batch(robot, payload, q, dq, torque, gravity_vector,
+                            wrist_force):
     out = np.empty_like(q)
     for i in range(q.shape[0]):
         out[i] = forward_dynamics_pose(robot, payload[i], q[i], dq[i],
-                                       torque[i], gravity_vector)
+                                       torque[i], gravity_vector,
+                                       wrist_force[i])
     return out
 
 
@@ -716,8 +808,9 @@ def _gravity_vector(g):
     return as_vector("g", g, 3)
 
 
-def inverse_dynamics(q, dq, ddq, robot=PUMA560, payload=0.0, g=GRAVITY):
-    """Joint torques ``M(q) ddq + C(q, dq) dq + G(q)``.
+def inverse_dynamics(q, dq, ddq, robot=PUMA560, payload=0.0, g=GRAVITY,
+                     wrist_force=(0.0, 0.0, 0.0)):
+    """Joint torques ``M(q) ddq + C(q, dq) dq + G(q) + J(q)^T f``.
 
     Parameters
     ----------
@@ -730,16 +823,20 @@ def inverse_dynamics(q, dq, ddq, robot=PUMA560, payload=0.0, g=GRAVITY):
         Point mass at the wrist centre, kg; broadcasts over the batch.
     g : array_like, shape (3,), optional
         Gravity vector in the base frame, m/s^2.
+    wrist_force : array_like, shape (..., 3), optional
+        Force f that the wrist centre exerts on the environment, base
+        frame, N (the Robotics Toolbox's ``fext``, force part).
 
     Returns
     -------
     ndarray, shape (..., 3)
     """
-    q, dq, ddq = (_joint_array(n, v) for n, v in
-                  (("q", q), ("dq", dq), ("ddq", ddq)))
-    shape, (q, dq, ddq) = _flatten(q, dq, ddq)
+    q, dq, ddq, force = (_joint_array(n, v) for n, v in
+                         (("q", q), ("dq", dq), ("ddq", ddq),
+                          ("wrist_force", wrist_force)))
+    shape, (q, dq, ddq, force) = _flatten(q, dq, ddq, force)
     out = _rnea_batch(_robot_vector(robot), _payload_array(payload, shape),
-                      q, dq, ddq, _gravity_vector(g))
+                      q, dq, ddq, _gravity_vector(g), force)
     return out.reshape(shape + (3,))
 
 
@@ -795,14 +892,20 @@ def gravity(q, robot=PUMA560, payload=0.0, g=GRAVITY):
     return inverse_dynamics(q, zero, zero, robot, payload, g)
 
 
-def forward_dynamics(q, dq, torque, robot=PUMA560, payload=0.0, g=GRAVITY):
-    """Link accelerations ``M(q)^-1 (torque - C(q, dq) dq - G(q))``."""
-    q, dq, torque = (_joint_array(n, v) for n, v in
-                     (("q", q), ("dq", dq), ("torque", torque)))
-    shape, (q, dq, torque) = _flatten(q, dq, torque)
+def forward_dynamics(q, dq, torque, robot=PUMA560, payload=0.0, g=GRAVITY,
+                     wrist_force=(0.0, 0.0, 0.0)):
+    """Link accelerations ``M^-1 (torque - C(q, dq) dq - G(q) - J^T f)``.
+
+    The arguments are those of :func:`inverse_dynamics`, with the joint
+    torques `torque` in place of `ddq`.
+    """
+    q, dq, torque, force = (_joint_array(n, v) for n, v in
+                            (("q", q), ("dq", dq), ("torque", torque),
+                             ("wrist_force", wrist_force)))
+    shape, (q, dq, torque, force) = _flatten(q, dq, torque, force)
     out = _forward_dynamics_batch(
         _robot_vector(robot), _payload_array(payload, shape), q, dq, torque,
-        _gravity_vector(g))
+        _gravity_vector(g), force)
     return out.reshape(shape + (3,))
 
 

@@ -35,7 +35,7 @@ from flexforce.blocks.plant import (JOINT_STIFFNESS, flexible_joint_plant,
                                     static_motor_angles)
 from flexforce.blocks.reference import circle
 from flexforce.blocks.robot import (GRAVITY, PUMA560, ROBOT_VECTOR_SIZE,
-                                    bias_pose, inverse_kinematics,
+                                    inverse_kinematics, rnea_pose,
                                     inverse_kinematics_pose)
 from flexforce.blocks.system import KernelSystem, signals
 
@@ -78,7 +78,8 @@ def setpoint_output(t, x, u, p):
         return np.zeros(6)
     robot = p[6:6 + ROBOT_VECTOR_SIZE]
     q_d, _ = inverse_kinematics_pose(robot, u[0:3], True, True)
-    gravity_torque = bias_pose(robot, 0.0, q_d, np.zeros(3), p[3:6])
+    zero = np.zeros(3)
+    gravity_torque = rnea_pose(robot, 0.0, q_d, zero, zero, p[3:6], zero)
     y = np.empty(6)
     y[0:3] = q_d + gravity_torque / p[0:3]
     y[3:6] = gravity_torque

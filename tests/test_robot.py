@@ -106,6 +106,34 @@ def test_inverse_and_forward_dynamics_match_reference(q, dq, ddq, payload):
                                ddq, rtol=1e-8, atol=1e-8)
 
 
+wrist_forces = st.tuples(*[st.floats(-300.0, 300.0, allow_nan=False)] * 3
+                         ).map(np.array)
+
+
+@given(joint_angles, joint_rates, joint_rates, wrist_forces, payloads)
+def test_wrist_force_adds_jacobian_transpose_torque(q, dq, ddq, force,
+                                                    payload):
+    # By virtual work, f . dp = tau . dq for a force f at the wrist centre:
+    # tau = J^T f, with J of the independent reference arm.
+    jac = ReferenceArm(PUMA560).jacobian(q)
+    free = robot.inverse_dynamics(q, dq, ddq, payload=payload)
+    pushing = robot.inverse_dynamics(q, dq, ddq, payload=payload,
+                                     wrist_force=force)
+    np.testing.assert_allclose(pushing - free, jac.T @ force,
+                               rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(
+        robot.forward_dynamics(q, dq, pushing, payload=payload,
+                               wrist_force=force), ddq, rtol=1e-8, atol=1e-8)
+
+
+def test_wrist_force_broadcasts_over_batch(rng):
+    q = rng.uniform(-math.pi, math.pi, (4, 2, 3))
+    force = rng.normal(0.0, 100.0, (2, 3))
+    batch = robot.inverse_dynamics(q, ZERO, ZERO, wrist_force=force)
+    one = robot.inverse_dynamics(q[3, 1], ZERO, ZERO, wrist_force=force[1])
+    np.testing.assert_allclose(batch[3, 1], one, rtol=0, atol=1e-12)
+
+
 @given(joint_angles, payloads)
 def test_gravity_is_gradient_of_potential_energy(q, payload):
     arm = ReferenceArm(PUMA560, payload=payload)
