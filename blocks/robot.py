@@ -46,10 +46,12 @@ GRAVITY = (0.0, 0.0, -9.81)
 # Packed robot vector (see RobotModel.as_array): DH a, d, alpha of joints
 # 1-3, the wrist-centre offset d4 along z3, then link masses, centres of
 # mass (3x3, row per link) and inertias about the centres (3x6: xx yy zz
-# xy yz xz), all in the link frames, links 4-6 lumped into link 3.
+# xy yz xz), all in the link frames, links 4-6 lumped into link 3; last the
+# cosines and sines of the twists, which every kinematic pass needs.
 _A, _D, _ALPHA, _D4 = 0, 3, 6, 9
 _MASS, _COM, _INERTIA = 10, 13, 22
-ROBOT_VECTOR_SIZE = 40
+_COS_ALPHA, _SIN_ALPHA = 40, 43
+ROBOT_VECTOR_SIZE = 46
 
 
 def _dh_transform(a, d, alpha, theta):
@@ -165,6 +167,8 @@ class RobotModel:
         vec[_A:_A + 3] = self.a[:3]
         vec[_D:_D + 3] = self.d[:3]
         vec[_ALPHA:_ALPHA + 3] = self.alpha[:3]
+        vec[_COS_ALPHA:_COS_ALPHA + 3] = np.cos(self.alpha[:3])
+        vec[_SIN_ALPHA:_SIN_ALPHA + 3] = np.sin(self.alpha[:3])
         vec[_D4] = self.d[3]
         vec[_MASS:_MASS + 3] = masses
         vec[_COM:_COM + 9] = np.ravel(coms)
@@ -176,7 +180,7 @@ class RobotModel:
         return vec
 
     def as_array(self):
-        """Return the packed 40-vector that the compiled kernels read.
+        """Return the packed vector that the compiled kernels read.
 
         Links 4 to 6, locked at zero, are lumped into link 3: masses and
         first moments add, inertias combine by the parallel-axis theorem.
@@ -260,8 +264,7 @@ def _fill_frames(robot, q, frames):
     """
     for k in range(3):
         ct, st = math.cos(q[k]), math.sin(q[k])
-        alpha = robot[_ALPHA + k]
-        ca, sa = math.cos(alpha), math.sin(alpha)
+        ca, sa = robot[_COS_ALPHA + k], robot[_SIN_ALPHA + k]
         a, d = robot[_A + k], robot[_D + k]
         rot = frames[k]
         rot[0, 0], rot[0, 1], rot[0, 2] = ct, -st * ca, st * sa
@@ -443,7 +446,7 @@ def rnea_pose(robot, payload, q, dq, ddq, gravity_vector, wrist_force):
 
     Parameters
     ----------
-    robot : ndarray, shape (40,)
+    robot : ndarray, shape (ROBOT_VECTOR_SIZE,)
         Packed model, :meth:`RobotModel.as_array`.
     payload : float
         Point mass at the wrist centre, kg.
@@ -549,7 +552,7 @@ def wrist_position_jet(robot, q_jet):
 
     Parameters
     ----------
-    robot : ndarray, shape (40,)
+    robot : ndarray, shape (ROBOT_VECTOR_SIZE,)
     q_jet : ndarray, shape (3, K)
         Normalised Taylor coefficients of the joint angles.
 
@@ -571,14 +574,14 @@ def wrist_position_jet(robot, q_jet):
         frame[i, i, 0] = 1.0
     for k in range(4):
         if k < 3:
-            alpha, a, d = robot[_ALPHA + k], robot[_A + k], robot[_D + k]
+            ca, sa = robot[_COS_ALPHA + k], robot[_SIN_ALPHA + k]
+            a, d = robot[_A + k], robot[_D + k]
             _jet_sincos(q_jet[k], s, c)
         else:
-            alpha, a, d = 0.0, 0.0, robot[_D4]
+            ca, sa, a, d = 1.0, 0.0, 0.0, robot[_D4]
             s[:] = 0.0
             c[:] = 0.0
             c[0] = 1.0
-        ca, sa = math.cos(alpha), math.sin(alpha)
         for i in range(3):
             for n in range(order):
                 fc = fs = gc = gs = 0.0
