@@ -53,7 +53,7 @@ from .ikm import ORDERS, check_robot, unit_vector
 from .params import BlockParams, Layout, as_vector
 from .plant import JOINT_STIFFNESS
 from .robot import (GRAVITY, PUMA560, ROBOT_VECTOR_SIZE, RobotModel,
-                    rnea_pose)
+                    rnea_poses)
 from .system import KernelSystem, signals
 
 __all__ = ["IDMParams", "idm", "idm_output"]
@@ -116,21 +116,25 @@ _NORMAL, _G, _H = (_L.start["normal"], _L.start["gravity"],
 
 
 @njit(cache=True)
-def _bracket(p, q, dq, ddq, force):
-    """``M q'' + C q' + G + J^T n F`` of the nominal model."""
-    robot = p[_ROBOT:_ROBOT + ROBOT_VECTOR_SIZE]
-    return rnea_pose(robot, 0.0, q, dq, ddq, p[_G:_G + 3],
-                     force * p[_NORMAL:_NORMAL + 3])
-
-
-@njit(cache=True)
-def _bracket_along_expansion(p, u, s):
-    """The bracket at time offset `s` along the reference's Taylor series."""
-    q, d1, d2, d3, d4 = u[0:3], u[3:6], u[6:9], u[9:12], u[12:15]
-    position = q + s * (d1 + s / 2.0 * (d2 + s / 3.0 * (d3 + s / 4.0 * d4)))
-    rate = d1 + s * (d2 + s / 2.0 * (d3 + s / 3.0 * d4))
-    acceleration = d2 + s * (d3 + s / 2.0 * d4)
-    return _bracket(p, position, rate, acceleration, u[15])
+def _brackets(p, u):
+    """``M q'' + C q' + G + J^T n F`` of the nominal model at time offsets
+    0, h and -h along the reference's Taylor series, rows 0 to 2."""
+    h = p[_H]
+    # Rows: position, rate, acceleration, force, each at the three offsets.
+    expansion = np.empty((4, 3, 3))
+    for row, s in enumerate((0.0, h, -h)):
+        for i in range(3):
+            q, d1, d2 = u[i], u[3 + i], u[6 + i]
+            d3, d4 = u[9 + i], u[12 + i]
+            expansion[0, row, i] = q + s * (d1 + s / 2.0 * (
+                d2 + s / 3.0 * (d3 + s / 4.0 * d4)))
+            expansion[1, row, i] = d1 + s * (d2 + s / 2.0 * (
+                d3 + s / 3.0 * d4))
+            expansion[2, row, i] = d2 + s * (d3 + s / 2.0 * d4)
+            expansion[3, row, i] = u[15] * p[_NORMAL + i]
+    return rnea_poses(p[_ROBOT:_ROBOT + ROBOT_VECTOR_SIZE], 0.0,
+                      expansion[0], expansion[1], expansion[2],
+                      p[_G:_G + 3], expansion[3])
 
 
 @njit(cache=True)
@@ -147,14 +151,16 @@ def idm_output(t, x, u, p):
         :meth:`IDMParams.pack`.
     """
     h = p[_H]
-    stiffness = p[_K:_K + 3]
-    centre = _bracket_along_expansion(p, u, 0.0)
-    ahead = _bracket_along_expansion(p, u, h)
-    behind = _bracket_along_expansion(p, u, -h)
+    brackets = _brackets(p, u)
     y = np.empty(9)
-    y[0:3] = u[0:3] + centre / stiffness
-    y[3:6] = u[3:6] + (ahead - behind) / (2.0 * h) / stiffness
-    y[6:9] = u[6:9] + (ahead - 2.0 * centre + behind) / (h * h) / stiffness
+    for i in range(3):
+        centre, ahead, behind = (brackets[0, i], brackets[1, i],
+                                 brackets[2, i])
+        stiffness = p[_K + i]
+        y[i] = u[i] + centre / stiffness
+        y[3 + i] = u[3 + i] + (ahead - behind) / (2.0 * h) / stiffness
+        y[6 + i] = (u[6 + i] + (ahead - 2.0 * centre + behind) / (h * h)
+                    / stiffness)
     return y
 
 

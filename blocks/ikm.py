@@ -15,7 +15,9 @@ q_k s^k)`` is ``J_0 q_k`` plus terms in ``q_1 .. q_{k-1}`` only, so::
 
     r_k = [p(q_0 + ... + q_{k-1} s^{k-1})]_k      q_k = J_0^-1 (X_k - r_k)
 
-and ``q_d^(k) = k! q_k``. This is exact (no finite differences, no filter
+and ``q_d^(k) = k! q_k``
+(:func:`~flexforce.blocks.robot.inverse_kinematics_jet`, one order at a
+time on the same frames). This is exact (no finite differences, no filter
 on q_d), so the block adds no lag: the only delay between the force loop
 and q_d is the dx filter's group delay 4 / w_f on dx alone
 (:mod:`flexforce.blocks.force_pi`), while the circle p_d enters
@@ -33,10 +35,9 @@ import numpy as np
 from numba import njit
 
 from .params import BlockParams, Layout, as_vector, check_choice
-from .robot import (IK_OK, PUMA560, ROBOT_VECTOR_SIZE, RobotModel,
-                    inverse_kinematics, inverse_kinematics_pose,
-                    jacobian_condition, solve3, wrist_jacobian_pose,
-                    wrist_position_jet)
+from .robot import (PUMA560, ROBOT_VECTOR_SIZE, RobotModel,
+                    inverse_kinematics, inverse_kinematics_jet,
+                    jacobian_condition)
 from .system import KernelSystem, signals
 
 __all__ = ["IKMParams", "ikm", "ikm_output", "check_path", "ORDERS"]
@@ -172,35 +173,18 @@ def ikm_output(t, x, u, p):
         return y
     robot = p[_ROBOT:_ROBOT + ROBOT_VECTOR_SIZE]
     normal = p[_NORMAL:_NORMAL + 3]
-    # Normalised Taylor coefficients of x_cd, then of q_d.
-    work = np.zeros((2, 3, 5))
-    target, jet = work[0], work[1]
+    # Normalised Taylor coefficients of x_cd.
+    target = np.empty((3, 5))
     for k in range(5):
         for i in range(3):
             target[i, k] = ((u[3 * k + i] + u[15 + k] * normal[i])
                             / _FACTORIAL[k])
-    q0, status = inverse_kinematics_pose(robot, target[:, 0],
-                                         p[_RIGHT] > 0.5, p[_ELBOW] > 0.5)
-    if status != IK_OK:
-        y[:] = np.nan
-        return y
-    jac = wrist_jacobian_pose(robot, q0)
-    jet[:, 0] = q0
-    # At order 1 the rest is zero: X_1 = J_0 q_1. An exactly singular J_0
-    # (arm fully stretched) gives NaN.
-    jet[:, 1] = solve3(jac, target[:, 1])
-    for k in range(2, 5):
-        # Coefficient k of p along the jet truncated before q_k (zero from
-        # k on): all of p's order-k term except J_0 q_k.
-        rest = wrist_position_jet(robot, jet[:, :k + 1])
-        for i in range(3):
-            target[i, k] -= rest[i, k]
-        jet[:, k] = solve3(jac, target[:, k])
+    jet, _ = inverse_kinematics_jet(robot, target, p[_RIGHT] > 0.5,
+                                    p[_ELBOW] > 0.5)
     for k in range(5):
         for i in range(3):
             y[3 * k + i] = _FACTORIAL[k] * jet[i, k]
     return y
-
 
 
 def check_path(params, path, penetration_range=(-0.05, 0.05)):

@@ -474,6 +474,27 @@ def rnea_pose(robot, payload, q, dq, ddq, gravity_vector, wrist_force):
 
 
 @njit(cache=True)
+def rnea_poses(robot, payload, q, dq, ddq, gravity_vector, wrist_force):
+    """:func:`rnea_pose` of several poses of one arm, shape (n, 3).
+
+    The link bodies are filled once for all the poses. `q`, `dq`, `ddq`
+    and `wrist_force` have shape (n, 3); `payload` and `gravity_vector`
+    are shared.
+    """
+    count = q.shape[0]
+    frames = np.empty((3, 4, 3))
+    bodies = np.empty((3, 5, 3))
+    scratch = np.empty((_SCRATCH_ROWS, 3))
+    tau = np.empty((count, 3))
+    _fill_bodies(robot, payload, bodies)
+    for i in range(count):
+        _fill_frames(robot, q[i], frames)
+        _newton_euler(robot, frames, bodies, dq[i], ddq[i], gravity_vector,
+                      wrist_force[i], scratch, tau[i])
+    return tau
+
+
+@njit(cache=True)
 def _mass_matrix_into(robot, frames, bodies, scratch, mass):
     """M(q) of filled frames and bodies into `mass`: one pass per column."""
     zero, unit, column = scratch[_SCRATCH_ROWS], scratch[_SCRATCH_ROWS + 1], \
@@ -533,17 +554,69 @@ def forward_dynamics_pose(robot, payload, q, dq, torque, gravity_vector,
 # last axis; products are Cauchy products, truncated at the jet's length.
 
 @njit(cache=True)
-def _jet_sincos(a, s, c):
-    """Fill `s`, `c` with the jets of sin(a) and cos(a)."""
-    order = a.shape[0]
-    s[0], c[0] = math.sin(a[0]), math.cos(a[0])
-    for k in range(1, order):
-        sk, ck = 0.0, 0.0
-        for j in range(1, k + 1):
-            sk += j * a[j] * c[k - j]
-            ck -= j * a[j] * s[k - j]
-        s[k] = sk / k
-        c[k] = ck / k
+def _jet_column(robot, q_jet, n, frames, sincos):
+    """Coefficient `n` of the link sines and cosines and of the frames.
+
+    The transform from the base to each frame is a 3x4 matrix of jets:
+    ``frames[k + 1] = frames[k] A_k`` with the DH link
+    ``A = [[c, -ca s, sa s, a c], [s, ca c, -sa c, a s], [0, sa, ca, d]]``
+    and, last, the move to the wrist centre (0, 0, d4), of which only the
+    position column is kept. Coefficient n needs those below it only, so
+    a jet can be built, or solved for, one order at a time.
+
+    Parameters
+    ----------
+    robot : ndarray, shape (ROBOT_VECTOR_SIZE,)
+    q_jet : ndarray, shape (3, K)
+        Joint jet; coefficients up to `n` are read.
+    n : int
+    frames : ndarray, shape (5, 3, 4, K)
+        ``frames[0]`` is the identity; coefficient n of the others is
+        written.
+    sincos : ndarray, shape (3, 2, K)
+        Jets of sin q_k and cos q_k; coefficient n is written.
+    """
+    # Indexed in full rather than through views, which would each cost a
+    # reference count in this innermost code.
+    for k in range(3):
+        if n == 0:
+            sincos[k, 0, 0] = math.sin(q_jet[k, 0])
+            sincos[k, 1, 0] = math.cos(q_jet[k, 0])
+        else:
+            # (sin a)' = cos a a',  (cos a)' = -sin a a', coefficient-wise.
+            sn = cn = 0.0
+            for j in range(1, n + 1):
+                sn += j * q_jet[k, j] * sincos[k, 1, n - j]
+                cn -= j * q_jet[k, j] * sincos[k, 0, n - j]
+            sincos[k, 0, n], sincos[k, 1, n] = sn / n, cn / n
+        ca, sa = robot[_COS_ALPHA + k], robot[_SIN_ALPHA + k]
+        a, d = robot[_A + k], robot[_D + k]
+        for i in range(3):
+            fc = fs = gc = gs = 0.0
+            for m in range(n + 1):
+                s, c = sincos[k, 0, n - m], sincos[k, 1, n - m]
+                fc += frames[k, i, 0, m] * c
+                fs += frames[k, i, 0, m] * s
+                gc += frames[k, i, 1, m] * c
+                gs += frames[k, i, 1, m] * s
+            third = frames[k, i, 2, n]
+            frames[k + 1, i, 0, n] = fc + gs
+            frames[k + 1, i, 1, n] = ca * (gc - fs) + sa * third
+            frames[k + 1, i, 2, n] = sa * (fs - gc) + ca * third
+            frames[k + 1, i, 3, n] = (a * (fc + gs) + d * third
+                                      + frames[k, i, 3, n])
+    d4 = robot[_D4]
+    for i in range(3):
+        frames[4, i, 3, n] = d4 * frames[3, i, 2, n] + frames[3, i, 3, n]
+
+
+@njit(cache=True)
+def _jet_workspace(order):
+    """Frames and sine/cosine jets for :func:`_jet_column`."""
+    frames = np.zeros((5, 3, 4, order))
+    for i in range(3):
+        frames[0, i, i, 0] = 1.0
+    return frames, np.empty((3, 2, order))
 
 
 @njit(cache=True)
@@ -563,40 +636,10 @@ def wrist_position_jet(robot, q_jet):
         p(q), ``[:, 1]`` is J dq, ``2 [:, 2]`` is J ddq + J'(q, dq) dq.
     """
     order = q_jet.shape[1]
-    # The transform so far as a 3x4 matrix of jets, times one DH link
-    # A = [[c, -ca s, sa s, a c], [s, ca c, -sa c, a s], [0, sa, ca, d]]
-    # at a time; the last "link" moves to the wrist centre (0, 0, d4).
-    work = np.zeros(26 * order)
-    frame = work[:12 * order].reshape((3, 4, order))
-    nxt = work[12 * order:24 * order].reshape((3, 4, order))
-    s, c = work[24 * order:25 * order], work[25 * order:]
-    for i in range(3):
-        frame[i, i, 0] = 1.0
-    for k in range(4):
-        if k < 3:
-            ca, sa = robot[_COS_ALPHA + k], robot[_SIN_ALPHA + k]
-            a, d = robot[_A + k], robot[_D + k]
-            _jet_sincos(q_jet[k], s, c)
-        else:
-            ca, sa, a, d = 1.0, 0.0, 0.0, robot[_D4]
-            s[:] = 0.0
-            c[:] = 0.0
-            c[0] = 1.0
-        for i in range(3):
-            for n in range(order):
-                fc = fs = gc = gs = 0.0
-                for m in range(n + 1):
-                    fc += frame[i, 0, m] * c[n - m]
-                    fs += frame[i, 0, m] * s[n - m]
-                    gc += frame[i, 1, m] * c[n - m]
-                    gs += frame[i, 1, m] * s[n - m]
-                third = frame[i, 2, n]
-                nxt[i, 0, n] = fc + gs
-                nxt[i, 1, n] = ca * (gc - fs) + sa * third
-                nxt[i, 2, n] = sa * (fs - gc) + ca * third
-                nxt[i, 3, n] = a * (fc + gs) + d * third + frame[i, 3, n]
-        frame, nxt = nxt, frame
-    return frame[:, 3, :]
+    frames, sincos = _jet_workspace(order)
+    for n in range(order):
+        _jet_column(robot, q_jet, n, frames, sincos)
+    return frames[4, :, 3, :]
 
 
 @njit(cache=True)
@@ -713,6 +756,53 @@ def inverse_kinematics_pose(robot, p, right, elbow_up):
             - math.atan2(forearm * math.sin(elbow),
                          a2 + forearm * math.cos(elbow)))
     return q, IK_OK
+
+
+@njit(cache=True)
+def inverse_kinematics_jet(robot, target, right, elbow_up):
+    """Joint jet that moves the wrist centre along a position jet.
+
+    Order 0 is the closed-form :func:`inverse_kinematics_pose`. Order k of
+    the position is ``J(q_0) q_k + r_k``, where ``r_k`` collects the terms
+    in the joint coefficients below k: it is coefficient k of the jet with
+    ``q_k`` still zero, so ``q_k = J(q_0)^-1 (X_k - r_k)``, exactly, one
+    order at a time on the same frames.
+
+    Parameters
+    ----------
+    robot : ndarray, shape (ROBOT_VECTOR_SIZE,)
+    target : ndarray, shape (3, K)
+        Normalised Taylor coefficients X_k of the wrist-centre path.
+    right, elbow_up : bool
+        The branch, as in :func:`inverse_kinematics_pose`.
+
+    Returns
+    -------
+    q_jet : ndarray, shape (3, K)
+        NaN where the point is out of reach or J(q_0) is singular.
+    status : int
+        Of the closed-form solution.
+    """
+    order = target.shape[1]
+    q_jet = np.zeros((3, order))
+    q0, status = inverse_kinematics_pose(robot, target[:, 0], right,
+                                         elbow_up)
+    q_jet[:, 0] = q0
+    if status != IK_OK:
+        q_jet[:] = np.nan
+        return q_jet, status
+    frames, sincos = _jet_workspace(order)
+    _jet_column(robot, q_jet, 0, frames, sincos)
+    jac = wrist_jacobian_pose(robot, q0)
+    residual = np.empty(3)
+    for n in range(1, order):
+        _jet_column(robot, q_jet, n, frames, sincos)
+        for i in range(3):
+            residual[i] = target[i, n] - frames[4, i, 3, n]
+        q_jet[:, n] = solve3(jac, residual)
+        if n + 1 < order:
+            _jet_column(robot, q_jet, n, frames, sincos)
+    return q_jet, status
 
 
 # --------------------------------------------------------------------------

@@ -339,7 +339,8 @@ def test_inverse_kinematics_batch_shape():
     (lambda: robot.mass_matrix(ZERO, payload=-1.0), ["payload", ">= 0", "-1"]),
     (lambda: robot.gravity(ZERO, payload=np.nan), ["payload", "finite", "nan"]),
     (lambda: robot.gravity(ZERO, g=(0, -9.81)), ["g:", "3 numbers"]),
-    (lambda: robot.mass_matrix(ZERO, robot=np.zeros(5)), ["robot", "40"]),
+    (lambda: robot.mass_matrix(ZERO, robot=np.zeros(5)),
+     ["robot", str(robot.ROBOT_VECTOR_SIZE)]),
     (lambda: PUMA560.scaled(0.0), ["mass_factor", "> 0", "0"]),
 ])
 def test_bad_input_raises_value_error(call, substrings):
