@@ -743,8 +743,8 @@ def simulate(system, duration, **options):
         duration, **options)
 
 
-def simulate_compiled(diagram, scenario, *, horizon, params=None, initial,
-                      progress=False):
+def simulate_compiled(diagram, scenario, *, horizon, params=None,
+                      initial=None, progress=False):
     """Run a diagram on a scenario's task with the engine.
 
     The compiled path of :func:`flexforce.analysis.simulate.simulate`: the
@@ -761,8 +761,9 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None, initial,
         Simulated time, s.
     params : dict, optional
         Flat params overriding the blocks'.
-    initial : array_like, shape (diagram.nstates,)
-        Initial state.
+    initial : array_like, shape (diagram.nstates,), optional
+        Initial state; the task's
+        (:func:`~flexforce.analysis.simulate.initial_state`) by default.
     progress : bool, optional
         Say on stderr when compiling and when the run is done.
 
@@ -778,10 +779,14 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None, initial,
         If the run stopped; its ``result`` holds the run up to the stop.
     """
     from .errors import SimulationDiverged
-    from .simulate import DIVERGENCE_BOUND, _steps_per_log, member_result
+    from .simulate import (DIVERGENCE_BOUND, _steps_per_log, engine_outputs,
+                           initial_state, member_result)
 
     solver = scenario.solver
     compiled = compile_diagram(diagram, announce=True)
+    if initial is None:
+        initial = initial_state(diagram, scenario, params,
+                                engine_outputs(compiled))
     result = compiled.simulate(
         horizon, dt=solver.dt, x0=initial, params=params or {},
         log_every=_steps_per_log(solver), state_bound=DIVERGENCE_BOUND)

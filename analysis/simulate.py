@@ -45,7 +45,7 @@ def _state_slices(diagram):
     return slices
 
 
-def initial_state(diagram, scenario, params=None):
+def initial_state(diagram, scenario, params=None, outputs=None):
     """The task's start: at rest on the wall, static equilibrium, F = 0.
 
     The wrist centre sits at the circle's first point, on the undeformed
@@ -63,6 +63,12 @@ def initial_state(diagram, scenario, params=None):
         Flat params of the run (python-control's ``params=``); the start
         follows them (a changed beta changes the initial S, a changed
         radius the start point).
+    outputs : callable, optional
+        ``outputs(t, x, params)``: the diagram's outputs, in the order of
+        its ``output_labels``; python-control's ``diagram.output`` by
+        default. The simulators pass the compiled engine's
+        :meth:`~flexforce.analysis.engine.CompiledDiagram.evaluate`, which
+        spares loading every block's kernel a second time.
 
     Returns
     -------
@@ -90,11 +96,20 @@ def initial_state(diagram, scenario, params=None):
             theta0, np.zeros(3), params=observer.block_params.updated(params))
     sign = slices.get("sign")
     if sign is not None and sign.stop - sign.start == 3:
+        if outputs is None:
+            values = diagram.output(0.0, x0, np.zeros(diagram.ninputs),
+                                    params=params)
+        else:
+            values = outputs(0.0, x0, params)
         labels = diagram.output_labels
-        outputs = diagram.output(0.0, x0, np.zeros(diagram.ninputs),
-                                 params=params)
-        x0[sign] = [outputs[labels.index(f"S[{i}]")] for i in range(3)]
+        x0[sign] = [values[labels.index(f"S[{i}]")] for i in range(3)]
     return x0
+
+
+def engine_outputs(compiled):
+    """``outputs(t, x, params)`` for :func:`initial_state` from a
+    :class:`~flexforce.analysis.engine.CompiledDiagram`."""
+    return lambda t, x, params: compiled.evaluate(t, x, params or None)[1]
 
 
 def simulate(diagram, scenario, *, horizon=None, engine=None, params=None,
@@ -130,15 +145,16 @@ def simulate(diagram, scenario, *, horizon=None, engine=None, params=None,
     solver = scenario.solver
     horizon = scenario.task.horizon if horizon is None else float(horizon)
     engine = solver.engine if engine is None else engine
-    x0 = initial_state(diagram, scenario, params) if initial is None else \
-        np.asarray(initial, dtype=float)
+    if engine not in ("compiled", "python-control"):
+        raise ValueError(f"engine: must be 'compiled' or 'python-control', "
+                         f"got {engine!r}")
     if engine == "compiled":
         from .engine import simulate_compiled
         return simulate_compiled(diagram, scenario, horizon=horizon,
-                                 params=params, initial=x0, progress=progress)
-    if engine != "python-control":
-        raise ValueError(f"engine: must be 'compiled' or 'python-control', "
-                         f"got {engine!r}")
+                                 params=params, initial=initial,
+                                 progress=progress)
+    x0 = initial_state(diagram, scenario, params) if initial is None else \
+        np.asarray(initial, dtype=float)
     sampled = [s.name for s in diagram.syslist
                if getattr(s, "sample_period", None)]
     if sampled:
@@ -266,8 +282,9 @@ def simulate_batch(diagram, scenario, params, *, horizon=None, threads=None):
     params = [dict(p) for p in params]
     if not params:
         raise ValueError("params: the batch needs at least one member")
-    x0 = np.array([initial_state(diagram, scenario, p) for p in params])
     compiled = compile_diagram(diagram, announce=True)
+    x0 = np.array([initial_state(diagram, scenario, p,
+                                 engine_outputs(compiled)) for p in params])
     batch = compiled.simulate(
         horizon, dt=solver.dt, x0=x0, params=params,
         log_every=_steps_per_log(solver), state_bound=DIVERGENCE_BOUND,

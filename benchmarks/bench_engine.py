@@ -17,9 +17,11 @@ On one diagram it measures, from one run:
 * the whole run of ``--horizon`` seconds (the task's length by default),
   and the engine's cost per evaluation against the sum of the blocks' own
   kernel times along it (what a hand-fused right-hand side would cost);
-* the one-off compilation, uncached (in a fresh cache directory) and
-  cached (a new process that loads it), each in a subprocess timed from
-  launch.
+* the one-off compilation, uncached (fresh engine and numba cache
+  directories, so every kernel compiles) and cached (a new process that
+  loads it), each in a subprocess timed from launch, and three launches
+  of ``flexforce run`` on those caches, timed to the start of their
+  simulation.
 
 Comparisons are made over the same window because the cost per simulated
 second changes along the task.
@@ -204,23 +206,49 @@ def rhs_time_python_control(diagram, x0, repeats=200):
     return (time.process_time() - start) / repeats
 
 
-def child_compile(case_name, cache_dir):
+def child_compile(case_name):
     """In a fresh process: build, compile, report; timed by the parent."""
-    os.environ["FLEXFORCE_CACHE_DIR"] = cache_dir
     case = load_case(case_name)
     compiled = compile_diagram(case.diagram, announce=False)
     print(json.dumps(dict(compile_time=compiled.compile_time,
                           from_cache=compiled.from_cache)))
 
 
-def compile_in_subprocess(case_name, cache_dir):
+def fresh_caches(directory):
+    """Environment whose engine and numba caches live under `directory`."""
+    return dict(os.environ, FLEXFORCE_CACHE_DIR=str(directory),
+                NUMBA_CACHE_DIR=str(Path(directory) / "numba"))
+
+
+def compile_in_subprocess(case_name, env):
     start = time.perf_counter()
     done = subprocess.run(
-        [sys.executable, __file__, "--child-compile", case_name, cache_dir],
-        capture_output=True, text=True, check=True)
+        [sys.executable, __file__, "--child-compile", case_name],
+        capture_output=True, text=True, check=True, env=env)
     report = json.loads(done.stdout.strip().splitlines()[-1])
     report["launch_to_ready"] = time.perf_counter() - start
     return report
+
+
+def run_launch(env, out_dir):
+    """Seconds from launching ``flexforce run`` to its simulation's start.
+
+    The run is 1 ms of the task; its own report of the simulation's wall
+    time is taken off the moment that report arrives.
+    """
+    command = [str(Path(sys.executable).with_name("flexforce")), "run",
+               "--horizon", "0.001", "--out", str(out_dir)]
+    start = time.perf_counter()
+    child = subprocess.Popen(command, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True, env=env)
+    launch = None
+    for line in child.stderr:
+        if line.strip().startswith("simulated"):
+            simulated = float(line.split(" in ")[1].split()[0])
+            launch = time.perf_counter() - start - simulated
+    if child.wait() != 0 or launch is None:
+        raise RuntimeError(f"{' '.join(command)} failed")
+    return launch
 
 
 # --------------------------------------------------------------------------
@@ -234,10 +262,10 @@ def main():
                         help="python-control runs, s")
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--batch-horizon", type=float, default=0.2)
-    parser.add_argument("--child-compile", nargs=2, help=argparse.SUPPRESS)
+    parser.add_argument("--child-compile", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child_compile:
-        child_compile(*args.child_compile)
+        child_compile(args.child_compile)
         return
 
     case = load_case(args.case)
@@ -247,8 +275,10 @@ def main():
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
     with tempfile.TemporaryDirectory() as fresh:
-        uncached = compile_in_subprocess(args.case, fresh)
-        cached = compile_in_subprocess(args.case, fresh)
+        env = fresh_caches(fresh)
+        uncached = compile_in_subprocess(args.case, env)
+        cached = compile_in_subprocess(args.case, env)
+        launches = [run_launch(env, Path(fresh) / "run") for _ in range(3)]
     compiled = compile_diagram(case.diagram)
 
     simulate = compiled.simulate
@@ -331,7 +361,9 @@ def main():
           f"{uncached['launch_to_ready']:.1f} s from launch (target < 30 s)")
     print(f"  cached:   {cached['compile_time']:.2f} s loading "
           f"(from cache: {cached['from_cache']}), "
-          f"{cached['launch_to_ready']:.1f} s from launch (target < 3 s)")
+          f"{cached['launch_to_ready']:.1f} s from launch")
+    print(f"  `flexforce run`, cached, launch to the simulation's start: "
+          f"{', '.join(f'{t:.2f}' for t in launches)} s (target < 3 s)")
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ import pytest
 
 from flexforce.analysis.metrics import METRIC_KEYS
 from flexforce.analysis.run import run_scenario, scenario_metrics
-from flexforce.analysis.simulate import initial_state, simulate
+from flexforce.analysis.simulate import engine_outputs, initial_state, simulate
 from flexforce.blocks.plant import static_motor_angles
 from flexforce.blocks.robot import gravity, wrist_jacobian
 from flexforce.blocks.system import signals
@@ -68,6 +68,20 @@ def test_two_sources_for_one_input_are_an_error():
                     outputs=signals("theta"), name="echo")
     with pytest.raises(WiringError, match="several sources: plant, echo"):
         check_wiring(list(blocks.values()) + [echo])
+
+
+def test_initial_state_from_engine_outputs_matches_python_control(diagram):
+    from flexforce.analysis.engine import compile_diagram
+    params = {"stc_beta": 55.0}
+    compiled = compile_diagram(diagram, announce=False)
+    by_engine = initial_state(diagram, SCENARIO, params,
+                              engine_outputs(compiled))
+    by_python_control = initial_state(diagram, SCENARIO, params)
+    sign = [diagram.state_labels.index(f"sign_S_lowpass[{i}]")
+            for i in range(3)]
+    assert np.all(by_python_control[sign] != 0.0)
+    np.testing.assert_allclose(by_engine, by_python_control, rtol=1e-12,
+                               atol=1e-15)
 
 
 def test_initial_state_is_the_task_start(diagram):
