@@ -650,6 +650,11 @@ def _load_module(source, cache_dir, announce, check):
     cache_dir.mkdir(parents=True, exist_ok=True)
     path = cache_dir / f"diagram_{digest}.py"
     seen = path.exists()
+    if not seen and announce:
+        # Before the check, which compiles every kernel that is not cached.
+        print(f"flexforce engine: compiling the diagram (first use; this "
+              f"takes up to a minute, later runs load it from {cache_dir})",
+              file=sys.stderr, flush=True)
     if not seen:
         check()
         # Written once and never touched again: numba's cache index keys
@@ -657,10 +662,6 @@ def _load_module(source, cache_dir, announce, check):
         partial = path.with_suffix(f".{os.getpid()}.tmp")
         partial.write_text(source)
         os.replace(partial, path)
-    if not seen and announce:
-        print(f"flexforce engine: compiling the diagram (first use; this "
-              f"takes up to a minute, later runs load it from {cache_dir})",
-              file=sys.stderr, flush=True)
     name = f"flexforce_engine_{digest}"
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)

@@ -35,9 +35,9 @@ import numpy as np
 from numba import njit
 
 from .params import BlockParams, Layout, as_vector, check_choice
-from .robot import (PUMA560, ROBOT_VECTOR_SIZE, RobotModel,
-                    inverse_kinematics, inverse_kinematics_jet,
-                    jacobian_condition)
+from .robot import (IK_OK, PUMA560, ROBOT_VECTOR_SIZE, RobotModel,
+                    inverse_kinematics_failure, inverse_kinematics_jet,
+                    inverse_kinematics_pose, wrist_jacobian_pose)
 from .system import KernelSystem, signals
 
 __all__ = ["IKMParams", "ikm", "ikm_output", "check_path", "ORDERS"]
@@ -230,16 +230,26 @@ def check_path(params, path, penetration_range=(-0.05, 0.05)):
                          f"low <= high, got {penetration_range!r}")
     offsets = np.linspace(low, high, max(2, math.ceil((high - low) / 5e-3)
                                          + 1))
+    # The per-pose kernels that ikm_output calls, with the same argument
+    # types, so that building a diagram compiles nothing the IKM does not
+    # need anyway.
+    robot = np.array(params.robot.as_array())
     worst = 1.0
     for offset in offsets:
         points = path + offset * params.normal
         shifted = f"the path shifted by dx = {offset:+.4f} m along ikm_normal"
-        try:
-            q = inverse_kinematics(points, params.robot, params.right,
-                                   params.elbow_up)
-        except ValueError as error:
-            raise ValueError(f"{shifted}: {error}") from None
-        condition = jacobian_condition(q, params.robot)
+        q = np.empty_like(points)
+        jacobians = np.empty((len(points), 3, 3))
+        for i, point in enumerate(points):
+            q[i], status = inverse_kinematics_pose(
+                robot, point.copy(), params.right, params.elbow_up)
+            if status != IK_OK:
+                raise ValueError(
+                    f"{shifted}: p: the point "
+                    f"{np.array2string(point, precision=4)} m (path point "
+                    f"{i}) {inverse_kinematics_failure(status, robot)}")
+            jacobians[i] = wrist_jacobian_pose(robot, q[i])
+        condition = np.linalg.cond(jacobians)
         i = int(np.argmax(condition))
         if condition[i] > params.max_condition:
             raise ValueError(

@@ -785,18 +785,20 @@ def inverse_kinematics_jet(robot, target, right, elbow_up):
     """
     order = target.shape[1]
     q_jet = np.zeros((3, order))
-    q0, status = inverse_kinematics_pose(robot, target[:, 0], right,
+    # A contiguous copy: the same compiled variant as check_path's calls.
+    q0, status = inverse_kinematics_pose(robot, target[:, 0].copy(), right,
                                          elbow_up)
     q_jet[:, 0] = q0
     if status != IK_OK:
         q_jet[:] = np.nan
         return q_jet, status
     frames, sincos = _jet_workspace(order)
-    _jet_column(robot, q_jet, 0, frames, sincos)
     jac = wrist_jacobian_pose(robot, q0)
     residual = np.empty(3)
-    for n in range(1, order):
+    for n in range(order):
         _jet_column(robot, q_jet, n, frames, sincos)
+        if n == 0:
+            continue
         for i in range(3):
             residual[i] = target[i, n] - frames[4, i, 3, n]
         q_jet[:, n] = solve3(jac, residual)
@@ -1085,13 +1087,30 @@ def inverse_kinematics(p, robot=PUMA560, right=True, elbow_up=True):
         i = bad[0]
         index = tuple(int(k) for k in np.unravel_index(i, shape))
         where = f" (batch index {index})" if shape else ""
-        raise ValueError(
-            f"p: the point {np.array2string(flat[i], precision=4)} m"
-            f"{where} {_IK_REASONS[int(status[i])]}; reachable wrist "
-            f"positions lie between {abs(_reach(robot)[0]):.4f} and "
-            f"{_reach(robot)[1]:.4f} m from the shoulder, outside the "
-            f"shoulder-offset cylinder")
+        raise ValueError(f"p: the point {np.array2string(flat[i], precision=4)}"
+                         f" m{where} "
+                         f"{inverse_kinematics_failure(status[i], robot)}")
     return q.reshape(shape + (3,))
+
+
+def inverse_kinematics_failure(status, robot=PUMA560):
+    """Why :func:`inverse_kinematics_pose` gave `status`, as a phrase.
+
+    Parameters
+    ----------
+    status : int
+        IK_INSIDE_SHOULDER, IK_OUT_OF_REACH or IK_NOT_FINITE.
+    robot : RobotModel or ndarray, optional
+
+    Returns
+    -------
+    str
+        To follow "the point (...) m".
+    """
+    inner, outer = _reach(robot)
+    return (f"{_IK_REASONS[int(status)]}; reachable wrist positions lie "
+            f"between {abs(inner):.4f} and {outer:.4f} m from the shoulder, "
+            f"outside the shoulder-offset cylinder")
 
 
 def _reach(robot):
