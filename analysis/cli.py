@@ -119,8 +119,15 @@ def _parser():
 
 
 def main(argv=None):
-    """Run the command line; return the exit status."""
+    """Run the command line; return the exit status.
+
+    Unless NUMBA_OPT is set, the kernels compile at LLVM level 1: on the
+    paper's diagram that cut a first, uncached run's compilation from 34 s
+    to 28.5 s, while the compiled run took the same time within 3 %
+    (``benchmarks/bench_engine.py``).
+    """
     from .errors import SimulationDiverged
+    os.environ.setdefault("NUMBA_OPT", "1")
     parser = _parser()
     args = parser.parse_args(argv)
     handler = getattr(args, "handler", None)

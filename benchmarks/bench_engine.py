@@ -19,9 +19,10 @@ On one diagram it measures, from one run:
   kernel times along it (what a hand-fused right-hand side would cost);
 * the one-off compilation, uncached (fresh engine and numba cache
   directories, so every kernel compiles) and cached (a new process that
-  loads it), each in a subprocess timed from launch, and three launches
-  of ``flexforce run`` on those caches, timed to the start of their
-  simulation.
+  loads it), each in a subprocess timed from launch, and ``flexforce
+  run`` timed from launch to the start of its simulation, with empty
+  caches and three times with them filled. The compilations use the
+  command line's LLVM level (NUMBA_OPT=1 unless set).
 
 Comparisons are made over the same window because the cost per simulated
 second changes along the task.
@@ -215,9 +216,12 @@ def child_compile(case_name):
 
 
 def fresh_caches(directory):
-    """Environment whose engine and numba caches live under `directory`."""
-    return dict(os.environ, FLEXFORCE_CACHE_DIR=str(directory),
-                NUMBA_CACHE_DIR=str(Path(directory) / "numba"))
+    """Environment whose engine and numba caches live under `directory`,
+    with the command line's LLVM level (NUMBA_OPT=1 unless set)."""
+    env = dict(os.environ, FLEXFORCE_CACHE_DIR=str(directory),
+               NUMBA_CACHE_DIR=str(Path(directory) / "numba"))
+    env.setdefault("NUMBA_OPT", "1")
+    return env
 
 
 def compile_in_subprocess(case_name, env):
@@ -279,6 +283,8 @@ def main():
         uncached = compile_in_subprocess(args.case, env)
         cached = compile_in_subprocess(args.case, env)
         launches = [run_launch(env, Path(fresh) / "run") for _ in range(3)]
+    with tempfile.TemporaryDirectory() as fresh:
+        first_launch = run_launch(fresh_caches(fresh), Path(fresh) / "run")
     compiled = compile_diagram(case.diagram)
 
     simulate = compiled.simulate
@@ -362,7 +368,9 @@ def main():
     print(f"  cached:   {cached['compile_time']:.2f} s loading "
           f"(from cache: {cached['from_cache']}), "
           f"{cached['launch_to_ready']:.1f} s from launch")
-    print(f"  `flexforce run`, cached, launch to the simulation's start: "
+    print(f"  `flexforce run`, launch to the simulation's start: "
+          f"{first_launch:.1f} s with empty caches, every kernel compiling "
+          f"(target < 30 s);\n    cached: "
           f"{', '.join(f'{t:.2f}' for t in launches)} s (target < 3 s)")
 
 
