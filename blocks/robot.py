@@ -340,14 +340,14 @@ def _add3(a, b, c):
 
 
 @njit(cache=True)
-def _rotate(frames, k, v):
-    """``R_k v``: a frame-k vector in frame k-1."""
-    return (frames[k, 0, 0] * v[0] + frames[k, 0, 1] * v[1]
-            + frames[k, 0, 2] * v[2],
-            frames[k, 1, 0] * v[0] + frames[k, 1, 1] * v[1]
-            + frames[k, 1, 2] * v[2],
-            frames[k, 2, 0] * v[0] + frames[k, 2, 1] * v[1]
-            + frames[k, 2, 2] * v[2])
+def _times(array, k, row, v):
+    """``M v`` for the 3x3 matrix M in rows row..row+2 of ``array[k]``."""
+    return (array[k, row, 0] * v[0] + array[k, row, 1] * v[1]
+            + array[k, row, 2] * v[2],
+            array[k, row + 1, 0] * v[0] + array[k, row + 1, 1] * v[1]
+            + array[k, row + 1, 2] * v[2],
+            array[k, row + 2, 0] * v[0] + array[k, row + 2, 1] * v[1]
+            + array[k, row + 2, 2] * v[2])
 
 
 @njit(cache=True)
@@ -359,17 +359,6 @@ def _rotate_back(frames, k, v):
             + frames[k, 2, 1] * v[2],
             frames[k, 0, 2] * v[0] + frames[k, 1, 2] * v[1]
             + frames[k, 2, 2] * v[2])
-
-
-@njit(cache=True)
-def _inertia_times(bodies, k, v):
-    """``I_k v`` with the inertia of link k about its centre of mass."""
-    return (bodies[k, 1, 0] * v[0] + bodies[k, 1, 1] * v[1]
-            + bodies[k, 1, 2] * v[2],
-            bodies[k, 2, 0] * v[0] + bodies[k, 2, 1] * v[1]
-            + bodies[k, 2, 2] * v[2],
-            bodies[k, 3, 0] * v[0] + bodies[k, 3, 1] * v[1]
-            + bodies[k, 3, 2] * v[2])
 
 
 @njit(cache=True)
@@ -410,8 +399,8 @@ def _newton_euler(robot, frames, bodies, dq, ddq, gravity_vector,
         # F = m (dw x s + w x (w x s) + dv),  N = I dw + w x (I w).
         com, mass = _row(bodies, k, 0), bodies[k, 4, 0]
         force = _add3(dv, _cross(dw, com), _cross(w, _cross(w, com)))
-        moment = _add3(_inertia_times(bodies, k, dw),
-                       _cross(w, _inertia_times(bodies, k, w)),
+        moment = _add3(_times(bodies, k, 1, dw),
+                       _cross(w, _times(bodies, k, 1, w)),
                        (0.0, 0.0, 0.0))
         for i in range(3):
             scratch[k, i] = mass * force[i]
@@ -424,9 +413,9 @@ def _newton_euler(robot, frames, bodies, dq, ddq, gravity_vector,
         if k < 2:
             # n = R (n + (R^T p*_k) x f),  f = R f.
             lever = _rotate_back(frames, k + 1, _row(frames, k, 3))
-            n = _rotate(frames, k + 1, _add3(n, _cross(lever, f),
-                                             (0.0, 0.0, 0.0)))
-            f = _rotate(frames, k + 1, f)
+            n = _times(frames, k + 1, 0,
+                       _add3(n, _cross(lever, f), (0.0, 0.0, 0.0)))
+            f = _times(frames, k + 1, 0, f)
         force = (scratch[k, 0], scratch[k, 1], scratch[k, 2])
         pstar, com = _row(frames, k, 3), _row(bodies, k, 0)
         n = _add3(n, _cross((pstar[0] + com[0], pstar[1] + com[1],
@@ -1087,8 +1076,8 @@ def inverse_kinematics(p, robot=PUMA560, right=True, elbow_up=True):
         i = bad[0]
         index = tuple(int(k) for k in np.unravel_index(i, shape))
         where = f" (batch index {index})" if shape else ""
-        raise ValueError(f"p: the point {np.array2string(flat[i], precision=4)}"
-                         f" m{where} "
+        point = np.array2string(flat[i], precision=4)
+        raise ValueError(f"p: the point {point} m{where} "
                          f"{inverse_kinematics_failure(status[i], robot)}")
     return q.reshape(shape + (3,))
 
