@@ -122,9 +122,9 @@ def main(argv=None):
     """Run the command line; return the exit status.
 
     Unless NUMBA_OPT is set, the kernels compile at LLVM level 1: on the
-    paper's diagram that cut a first, uncached run's compilation from 34 s
-    to 28.5 s, while the compiled run took the same time within 3 %
-    (``benchmarks/bench_engine.py``).
+    paper's diagram that shortened a first, uncached compilation by about
+    a tenth (31.5 s to 28.3 s, mean of two pairs on 2 cores), while the
+    compiled run took the same time within 3 %.
     """
     from .errors import SimulationDiverged
     os.environ.setdefault("NUMBA_OPT", "1")

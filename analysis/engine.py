@@ -61,9 +61,10 @@ Compilation takes tens of seconds the first time: numba compiles every
 kernel (when its own cache is empty), then LLVM optimises them once more
 inside the fused loop; a cached diagram loads in well under a second. The
 ``flexforce`` command compiles at LLVM level 1 (``NUMBA_OPT=1`` unless
-set), which on the paper's diagram shortened a first, uncached run's
-compilation from 34 s to 28.5 s and left the run's speed the same within
-3 %; from Python, numba's default level 3 applies unless NUMBA_OPT is set.
+set), which on the paper's diagram shortened a first, uncached
+compilation by about a tenth (31.5 s to 28.3 s) and left the run's speed
+the same within 3 %; from Python, numba's default level 3 applies unless
+NUMBA_OPT is set.
 
 Examples
 --------
