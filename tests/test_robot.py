@@ -240,6 +240,30 @@ def test_inverse_kinematics_returns_pose_of_each_branch(right, elbow_up):
     np.testing.assert_allclose(robot.wrist_position(other), points, atol=1e-12)
 
 
+@pytest.mark.parametrize("right, elbow_up", BRANCHES)
+def test_inverse_kinematics_jet_inverts_the_reference_position_jet(
+        right, elbow_up):
+    # The Taylor coefficients of p(q(s)) along a joint path come from the
+    # reference arm's forward kinematics by a polynomial fit in s.
+    arm = ReferenceArm(PUMA560)
+    rng = np.random.default_rng(11)
+    joint_jet = np.column_stack([POSES[(right, elbow_up)][0],
+                                 rng.normal(0.0, 0.5, (3, 4))])
+    half_width = 0.05
+    u = np.linspace(-1.0, 1.0, 41)
+    s = half_width * u
+    path = np.array([arm.wrist_position(
+        sum(joint_jet[:, k] * t ** k for k in range(5))) for t in s])
+    fit = np.polynomial.polynomial.polyfit(u, path, 12)
+    position_jet = (fit[:5] / half_width ** np.arange(5)[:, None]).T
+    solved, status = robot.inverse_kinematics_jet(
+        np.array(PUMA560.as_array()), np.ascontiguousarray(position_jet),
+        right, elbow_up)
+    assert status == robot.IK_OK
+    solved[:, 0] = joint_jet[:, 0] + wrapped(solved[:, 0] - joint_jet[:, 0])
+    np.testing.assert_allclose(solved, joint_jet, rtol=0, atol=1e-6)
+
+
 @pytest.mark.parametrize("point, reason", [
     ((2.0, 0.0, 0.67), "out of reach"),
     ((0.1, 0.3, 2.0), "out of reach"),
