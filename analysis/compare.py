@@ -635,21 +635,13 @@ def claims(runs, paper="fstsmc"):
     """
     table = {(run.condition, run.controller): run for run in runs}
     conditions = list(dict.fromkeys(run.condition for run in runs))
-    controllers = list(dict.fromkeys(run.controller for run in runs))
+    others = [controller for controller in dict.fromkeys(
+        run.controller for run in runs) if controller != paper]
     found = []
     for condition in conditions:
-        ours = table.get((condition, paper))
-        for against in ("stsmc", "smc"):
-            other = table.get((condition, against))
-            if other is None:
-                continue
-            entry = {"claim": "chattering", "condition": condition,
-                     "against": against}
-            missing = _untested(ours, other, paper)
-            if missing:
-                found.append({**entry, "verdict": "not tested",
-                              "reason": missing})
-                continue
+        for entry, ours, other in _comparable(
+                table, condition, paper, ("stsmc", "smc"), "chattering",
+                found):
             values, wins = {}, 0
             for key, _, _ in CHATTERING_MEASURES:
                 pair = (_mean(ours.metrics[key]), _mean(other.metrics[key]))
@@ -666,17 +658,8 @@ def claims(runs, paper="fstsmc"):
             found.append({**entry, "verdict": verdict, "values": values,
                           "reason": f"smaller on {wins} of {measured} "
                                     f"measures"})
-        for against in controllers:
-            other = table.get((condition, against))
-            if against == paper or other is None:
-                continue
-            entry = {"claim": "convergence", "condition": condition,
-                     "against": against}
-            missing = _untested(ours, other, paper)
-            if missing:
-                found.append({**entry, "verdict": "not tested",
-                              "reason": missing})
-                continue
+        for entry, ours, other in _comparable(
+                table, condition, paper, others, "convergence", found):
             pair = (ours.metrics["convergence_s"],
                     other.metrics["convergence_s"])
             a, b = (math.inf if v is None else v for v in pair)
@@ -691,6 +674,23 @@ def claims(runs, paper="fstsmc"):
             found.append({**entry, "verdict": verdict, "reason": reason,
                           "values": {"convergence_s": pair}})
     return found
+
+
+def _comparable(table, condition, paper, candidates, claim, found):
+    """``(entry, ours, other)`` for each candidate run at `condition` that
+    can be set beside the paper's run; the others go to `found` as "not
+    tested", in order."""
+    ours = table.get((condition, paper))
+    for against in candidates:
+        other = table.get((condition, against))
+        if other is None:
+            continue
+        entry = {"claim": claim, "condition": condition, "against": against}
+        missing = _untested(ours, other, paper)
+        if missing:
+            found.append({**entry, "verdict": "not tested", "reason": missing})
+            continue
+        yield entry, ours, other
 
 
 def _untested(ours, other, paper):

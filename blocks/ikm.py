@@ -230,9 +230,9 @@ def check_path(params, path, penetration_range=(-0.05, 0.05)):
                          f"low <= high, got {penetration_range!r}")
     offsets = np.linspace(low, high, max(2, math.ceil((high - low) / 5e-3)
                                          + 1))
-    # The per-pose kernels that ikm_output calls, with the same argument
-    # types, so that building a diagram compiles nothing the IKM does not
-    # need anyway.
+    # The per-pose kernels, with the argument types ikm_output gives them,
+    # so that building a diagram compiles little the IKM does not need
+    # anyway (wrist_jacobian_pose is a thin wrapper over its kinematics).
     robot = np.array(params.robot.as_array())
     worst = 1.0
     for offset in offsets:

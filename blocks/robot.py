@@ -13,8 +13,8 @@ parts switched off. The kinematics of the contact point (the wrist
 centre) are evaluated on truncated Taylor series ("jets"), so that one
 function gives the position, the velocity ``J dq``, ``J'(q, dq) dq`` and,
 in :mod:`flexforce.blocks.ikm`, exact fourth derivatives of the inverse
-kinematics; the Jacobian matrix itself comes from the DH frames in one
-sweep.
+kinematics; the Jacobian matrix comes from the transforms of one
+order-0 pass.
 
 Every ``*_pose`` function is compiled with numba and works on one pose;
 the public functions take ``q`` of shape ``(..., 3)`` and loop over the
@@ -599,6 +599,11 @@ def _jet_column(robot, q_jet, n, frames, sincos):
         frames[4, i, 3, n] = d4 * frames[3, i, 2, n] + frames[3, i, 3, n]
 
 
+# Order 0 as a run-time int64: a literal 0 would make numba compile
+# _jet_column a second time, specialised to it.
+_FIRST_ORDER = np.int64(0)
+
+
 @njit(cache=True)
 def _jet_workspace(order):
     """Frames and sine/cosine jets for :func:`_jet_column`."""
@@ -648,47 +653,35 @@ def wrist_velocity_pose(robot, q, dq):
 
 
 @njit(cache=True)
+def _jacobian_from_frames(frames):
+    """J(q) from the order-0 transforms of :func:`_jet_column`.
+
+    Column j is ``z_j x (p - o_j)`` in the base frame (revolute joints),
+    with z_j and o_j the axis and origin of ``frames[j]``, the transform
+    from the base to frame j, and p the wrist centre.
+    """
+    jac = np.empty((3, 3))
+    for j in range(3):
+        r0 = frames[4, 0, 3, 0] - frames[j, 0, 3, 0]
+        r1 = frames[4, 1, 3, 0] - frames[j, 1, 3, 0]
+        r2 = frames[4, 2, 3, 0] - frames[j, 2, 3, 0]
+        z0, z1, z2 = frames[j, 0, 2, 0], frames[j, 1, 2, 0], frames[j, 2, 2, 0]
+        jac[0, j] = z1 * r2 - z2 * r1
+        jac[1, j] = z2 * r0 - z0 * r2
+        jac[2, j] = z0 * r1 - z1 * r0
+    return jac
+
+
+@njit(cache=True)
 def wrist_jacobian_pose(robot, q):
     """Translational Jacobian J(q) of the wrist centre, shape (3, 3).
 
-    Column j is ``z_{j-1} x (p - o_{j-1})`` in the base frame (revolute
-    joints), from the DH frames of the Newton-Euler pass: one sweep
-    instead of one jet per column.
+    From the transforms of one order-0 pass of the jet kinematics, instead
+    of one jet per column.
     """
-    frames = np.empty((3, 4, 3))
-    _fill_frames(robot, q, frames)
-    # Rows: orientation of the frame reached so far (3), the next one (3),
-    # the joint axes z_0..z_2 (3), the joint origins o_0..o_2 (3), then
-    # the current origin.
-    work = np.zeros((13, 3))
-    rot, nxt, axes, origins, origin = (work[0:3], work[3:6], work[6:9],
-                                       work[9:12], work[12])
-    for i in range(3):
-        rot[i, i] = 1.0
-    for k in range(3):
-        for i in range(3):
-            axes[k, i] = rot[i, 2]
-            origins[k, i] = origin[i]
-        link = frames[k]
-        for i in range(3):
-            for j in range(3):
-                nxt[i, j] = (rot[i, 0] * link[0, j] + rot[i, 1] * link[1, j]
-                             + rot[i, 2] * link[2, j])
-        rot[:] = nxt
-        # frames[k, 3] is in frame k coordinates.
-        for i in range(3):
-            origin[i] += dot3(rot[i], link[3])
-    d4 = robot[_D4]
-    jac = np.empty((3, 3))
-    for j in range(3):
-        r0 = origin[0] + d4 * rot[0, 2] - origins[j, 0]
-        r1 = origin[1] + d4 * rot[1, 2] - origins[j, 1]
-        r2 = origin[2] + d4 * rot[2, 2] - origins[j, 2]
-        z = axes[j]
-        jac[0, j] = z[1] * r2 - z[2] * r1
-        jac[1, j] = z[2] * r0 - z[0] * r2
-        jac[2, j] = z[0] * r1 - z[1] * r0
-    return jac
+    frames, sincos = _jet_workspace(1)
+    _jet_column(robot, q.reshape(3, 1), _FIRST_ORDER, frames, sincos)
+    return _jacobian_from_frames(frames)
 
 
 @njit(cache=True)
@@ -782,12 +775,11 @@ def inverse_kinematics_jet(robot, target, right, elbow_up):
         q_jet[:] = np.nan
         return q_jet, status
     frames, sincos = _jet_workspace(order)
-    jac = wrist_jacobian_pose(robot, q0)
+    _jet_column(robot, q_jet, _FIRST_ORDER, frames, sincos)
+    jac = _jacobian_from_frames(frames)
     residual = np.empty(3)
-    for n in range(order):
+    for n in range(1, order):
         _jet_column(robot, q_jet, n, frames, sincos)
-        if n == 0:
-            continue
         for i in range(3):
             residual[i] = target[i, n] - frames[4, i, 3, n]
         q_jet[:, n] = solve3(jac, residual)
