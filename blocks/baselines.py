@@ -55,6 +55,7 @@ theta_d``:
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import ClassVar
 
 import numpy as np
@@ -146,17 +147,16 @@ def sliding_mode_output(t, x, u, p):
     p : ndarray
         :meth:`SlidingModeParams.pack`.
     """
-    beta = p[_SMC_BETA:_SMC_BETA + 3]
-    theta = u[_THETA:_THETA + 3]
-    error_rate = u[_DTHETA:_DTHETA + 3] - u[_DTHETA_D:_DTHETA_D + 3]
     y = np.empty(6)
-    y[0:3] = (equivalent_control(p[_SMC_B:_SMC_B + 3], p[_SMC_K:_SMC_K + 3],
-                                 beta, error_rate,
-                                 u[_DDTHETA_D:_DDTHETA_D + 3], theta,
-                                 u[_Q_HAT:_Q_HAT + 3])
-              - p[_SMC_GAIN:_SMC_GAIN + 3] * u[_SGN:_SGN + 3])
-    y[3:6] = sliding_variable(beta, theta - u[_THETA_D:_THETA_D + 3],
-                              error_rate)
+    for i in range(3):
+        beta, theta = p[_SMC_BETA + i], u[_THETA + i]
+        error_rate = u[_DTHETA + i] - u[_DTHETA_D + i]
+        y[i] = (equivalent_control(p[_SMC_B + i], p[_SMC_K + i], beta,
+                                   error_rate, u[_DDTHETA_D + i], theta,
+                                   u[_Q_HAT + i])
+                - p[_SMC_GAIN + i] * u[_SGN + i])
+        y[3 + i] = sliding_variable(beta, theta - u[_THETA_D + i],
+                                    error_rate)
     return y
 
 
@@ -258,23 +258,23 @@ def motor_pd_output(t, x, u, p):
     p : ndarray
         :meth:`MotorPDParams.pack`.
     """
-    bandwidth = p[_PD_W:_PD_W + 3]
-    inertia = p[_PD_B:_PD_B + 3]
-    stiffness = p[_PD_K:_PD_K + 3]
-    theta_d = u[_THETA_D:_THETA_D + 3]
-    error = u[_THETA:_THETA + 3] - theta_d
-    error_rate = u[_DTHETA:_DTHETA + 3] - u[_DTHETA_D:_DTHETA_D + 3]
-    stiffness_gain = inertia * bandwidth * bandwidth
-    damping_gain = 2.0 * p[_PD_ZETA:_PD_ZETA + 3] * np.sqrt(
-        (stiffness_gain + stiffness) * inertia)
-    # beta = 0 and the desired angles: the equivalent control's
-    # feed-forward at the desired state, B theta_d'' + K (theta_d - q_d).
-    feedforward = equivalent_control(inertia, stiffness, 0.0, error_rate,
-                                     u[_DDTHETA_D:_DDTHETA_D + 3], theta_d,
-                                     u[_Q_D:_Q_D + 3])
     y = np.empty(6)
-    y[0:3] = feedforward - stiffness_gain * error - damping_gain * error_rate
-    y[3:6] = sliding_variable(bandwidth, error, error_rate)
+    for i in range(3):
+        bandwidth, inertia = p[_PD_W + i], p[_PD_B + i]
+        stiffness = p[_PD_K + i]
+        theta_d = u[_THETA_D + i]
+        error = u[_THETA + i] - theta_d
+        error_rate = u[_DTHETA + i] - u[_DTHETA_D + i]
+        stiffness_gain = inertia * bandwidth * bandwidth
+        damping_gain = 2.0 * p[_PD_ZETA + i] * math.sqrt(
+            (stiffness_gain + stiffness) * inertia)
+        # beta = 0 and the desired angles: the equivalent control's
+        # feed-forward at the desired state, B theta_d'' + K (theta_d - q_d).
+        feedforward = equivalent_control(inertia, stiffness, 0.0, error_rate,
+                                         u[_DDTHETA_D + i], theta_d,
+                                         u[_Q_D + i])
+        y[i] = feedforward - stiffness_gain * error - damping_gain * error_rate
+        y[3 + i] = sliding_variable(bandwidth, error, error_rate)
     return y
 
 
@@ -321,13 +321,19 @@ class RigidParams(BlockParams):
 def rigid_idm_output(t, x, u, p):
     """Outputs ``theta_d, dtheta_d, ddtheta_d``: the inputs ``q_d, dq_d,
     ddq_d``."""
-    return u[0:9].copy()
+    y = np.empty(9)
+    for i in range(9):
+        y[i] = u[i]
+    return y
 
 
 @njit(cache=True)
 def rigid_observer_output(t, x, u, p):
     """Outputs ``q_hat, dq_hat`` = inputs ``theta, dtheta``."""
-    return u[0:6].copy()
+    y = np.empty(6)
+    for i in range(6):
+        y[i] = u[i]
+    return y
 
 
 def rigid_idm(name="idm"):

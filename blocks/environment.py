@@ -71,17 +71,26 @@ class WallParams(BlockParams):
         return (np.asarray(p, dtype=float) - self.rest_position) @ self.normal
 
 
+_NORMAL, _REST, _STIFFNESS, _DAMPING = (
+    WallParams.layout.start[name]
+    for name in ("normal", "rest_position", "stiffness", "damping"))
+
+
 @njit(cache=True)
 def wall_output(t, x, u, p):
     """Outputs ``F, f[0..2]`` from inputs ``p[0..2], v[0..2]``."""
-    normal = p[0:3]
-    depth = normal @ (u[0:3] - p[3:6])
+    normal, rest = p[_NORMAL:_NORMAL + 3], p[_REST:_REST + 3]
+    depth, depth_rate = 0.0, 0.0
+    for i in range(3):
+        depth += normal[i] * (u[i] - rest[i])
+        depth_rate += normal[i] * u[3 + i]
     force = 0.0
     if depth > 0.0:
-        force = max(p[6] * depth + p[7] * (normal @ u[3:6]), 0.0)
+        force = max(p[_STIFFNESS] * depth + p[_DAMPING] * depth_rate, 0.0)
     y = np.empty(4)
     y[0] = force
-    y[1:4] = force * normal
+    for i in range(3):
+        y[1 + i] = force * normal[i]
     return y
 
 

@@ -110,7 +110,8 @@ def force_pi_update(t, x, u, p):
     """
     dx = np.empty(5)
     dx[0] = u[1] - u[0]
-    dx[1:4] = x[2:5]
+    for i in range(1, 4):
+        dx[i] = x[i + 1]
     dx[4] = _fourth_derivative(t, x, u, p)
     return dx
 
@@ -119,7 +120,8 @@ def force_pi_update(t, x, u, p):
 def force_pi_output(t, x, u, p):
     """Outputs ``dx, dx_d1, dx_d2, dx_d3, dx_d4`` (m, m/s, ... m/s^4)."""
     y = np.empty(5)
-    y[0:4] = x[1:5]
+    for i in range(4):
+        y[i] = x[i + 1]
     y[4] = _fourth_derivative(t, x, u, p)
     return y
 

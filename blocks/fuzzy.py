@@ -407,7 +407,8 @@ def fuzzy_surface_pose(s_n, ds_n, rules):
     # Inference: AND = min, accumulation = max; only rules with both
     # memberships nonzero can raise a clip level above zero.
     cut = scratch[n_ds:n_ds + n_out]
-    cut[:] = 0.0
+    for level in range(n_out):
+        cut[level] = 0.0
     for i in range(n_s):
         row = mf_s + i * count_s + ks
         mu = _interp(xs[ks], xs[ks + 1], rules[row], rules[row + 1], s_n)
@@ -716,7 +717,10 @@ _RULES = _L.size
 @njit(cache=True)
 def switching_update(t, x, u, p):
     """Derivative of the filter states: ``xi' = w_c (S - xi)``."""
-    return p[_WC:_WC + 3] * (u[0:3] - x[0:3])
+    dx = np.empty(3)
+    for i in range(3):
+        dx[i] = p[_WC + i] * (u[i] - x[i])
+    return dx
 
 
 @njit(cache=True)

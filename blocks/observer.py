@@ -180,16 +180,22 @@ def _saturated(theta, q_hat, dq_hat, p):
     back onto their balls as vectors (direction kept); a zero vector is
     inside the ball and passes unchanged.
     """
-    deflection = theta - q_hat
-    speed = dq_hat.copy()
+    deflection = np.empty(3)
+    for i in range(3):
+        deflection[i] = theta[i] - q_hat[i]
+    deflection_scale, speed_scale = 1.0, 1.0
     if p[_SAT] != 0.0:
         size = math.sqrt(dot3(deflection, deflection))
         if size > p[_NS]:
-            deflection = deflection * (p[_NS] / size)
-        size = math.sqrt(dot3(speed, speed))
+            deflection_scale = p[_NS] / size
+        size = math.sqrt(dot3(dq_hat, dq_hat))
         if size > p[_MS]:
-            speed = speed * (p[_MS] / size)
-    return theta - deflection, speed
+            speed_scale = p[_MS] / size
+    q_bar, dq_bar = np.empty(3), np.empty(3)
+    for i in range(3):
+        q_bar[i] = theta[i] - deflection[i] * deflection_scale
+        dq_bar[i] = dq_hat[i] * speed_scale
+    return q_bar, dq_bar
 
 
 @njit(cache=True)
@@ -206,29 +212,36 @@ def observer_update(t, x, u, p):
     p : ndarray
         :meth:`ObserverParams.pack`.
     """
-    z1_hat, q_hat, dq_hat = x[0:3], x[3:6], x[6:9]
-    theta, dtheta, tau, force = u[0:3], u[3:6], u[6:9], u[9:12]
-    stiffness, inertia = p[_K:_K + 3], p[_B:_B + 3]
+    theta, force = u[0:3], u[9:12]
     robot = p[_ROBOT:_ROBOT + ROBOT_VECTOR_SIZE]
-    q_bar, dq_bar = _saturated(theta, q_hat, dq_hat, p)
-    psi = forward_dynamics_pose(robot, 0.0, q_bar, dq_bar,
-                                stiffness * (theta - q_bar), p[_G:_G + 3],
-                                force)
-    # Kbar_G (y2 - B^-1 K zhat1) = K_G K^-1 B (y2 - B^-1 K zhat1)
-    innovation = (inertia / stiffness) * dtheta - z1_hat
+    q_bar, dq_bar = _saturated(theta, x[3:6], x[6:9], p)
+    spring = np.empty(3)
+    for i in range(3):
+        spring[i] = p[_K + i] * (theta[i] - q_bar[i])
+    psi = forward_dynamics_pose(robot, 0.0, q_bar, dq_bar, spring,
+                                p[_G:_G + 3], force)
     gain = p[_GAIN]
     dx = np.empty(9)
-    dx[0:3] = (q_hat - theta + tau / stiffness
-               + gain * p[_KG] * innovation)
-    dx[3:6] = dq_hat + gain ** 2 * p[_KG + 1] * innovation
-    dx[6:9] = psi + gain ** 3 * p[_KG + 2] * innovation
+    for i in range(3):
+        z1_hat, q_hat, dq_hat = x[i], x[3 + i], x[6 + i]
+        dtheta, tau = u[3 + i], u[6 + i]
+        stiffness, inertia = p[_K + i], p[_B + i]
+        # Kbar_G (y2 - B^-1 K zhat1) = K_G K^-1 B (y2 - B^-1 K zhat1)
+        innovation = (inertia / stiffness) * dtheta - z1_hat
+        dx[i] = (q_hat - theta[i] + tau / stiffness
+                 + gain * p[_KG] * innovation)
+        dx[3 + i] = dq_hat + gain ** 2 * p[_KG + 1] * innovation
+        dx[6 + i] = psi[i] + gain ** 3 * p[_KG + 2] * innovation
     return dx
 
 
 @njit(cache=True)
 def observer_output(t, x, u, p):
     """Outputs ``q_hat, dq_hat`` (no feedthrough)."""
-    return x[3:9].copy()
+    y = np.empty(6)
+    for i in range(6):
+        y[i] = x[3 + i]
+    return y
 
 
 def observer_initial_state(theta, dtheta, q_guess=None, dq_guess=None,

@@ -146,9 +146,10 @@ def plant_update(t, x, u, p):
     for i in range(3):
         spring[i] = (p[_K + i] * (x[6 + i] - q[i])
                      + p[_DAMP + i] * (dtheta[i] - dq[i]))
-    dx[3:6] = forward_dynamics_pose(robot, _payload(t, p), q, dq, spring,
-                                    p[_G:_G + 3], u[3:6])
+    ddq = forward_dynamics_pose(robot, _payload(t, p), q, dq, spring,
+                                p[_G:_G + 3], u[3:6])
     for i in range(3):
+        dx[3 + i] = ddq[i]
         friction = (p[_FV + i] * dtheta[i]
                     + p[_FC + i] * math.tanh(dtheta[i] / p[_VC]))
         dx[9 + i] = (u[i] - spring[i] - friction) / p[_B + i]
@@ -163,10 +164,12 @@ def plant_output(t, x, u, p):
     robot = p[_ROBOT:_ROBOT + ROBOT_VECTOR_SIZE]
     position, velocity = wrist_velocity_pose(robot, x[0:3], x[3:6])
     y = np.empty(18)
-    y[0:6] = x[6:12]
-    y[6:12] = x[0:6]
-    y[12:15] = position
-    y[15:18] = velocity
+    for i in range(6):
+        y[i] = x[6 + i]
+        y[6 + i] = x[i]
+    for i in range(3):
+        y[12 + i] = position[i]
+        y[15 + i] = velocity[i]
     return y
 
 

@@ -115,19 +115,19 @@ def _phase(t, p):
 def circle_output(t, x, u, p):
     """Outputs ``p_d``, its derivatives 1 to 4 and ``F_d`` (16 values)."""
     phi = _phase(t, p)
-    first, second = p[4:7], p[7:10]
     c, s = math.cos(phi[0]), math.sin(phi[0])
-    g = c * first + s * second            # g(phi); g' below, g'' = -g
-    dg = -s * first + c * second
     p1, p2, p3, p4 = phi[1], phi[2], phi[3], phi[4]
     r = p[3]
     y = np.empty(16)
-    y[0:3] = p[0:3] + r * g
-    y[3:6] = r * dg * p1
-    y[6:9] = r * (-g * p1 ** 2 + dg * p2)
-    y[9:12] = r * (-dg * p1 ** 3 - 3.0 * g * p1 * p2 + dg * p3)
-    y[12:15] = r * (g * p1 ** 4 - 6.0 * dg * p1 ** 2 * p2
-                    - g * (3.0 * p2 ** 2 + 4.0 * p1 * p3) + dg * p4)
+    for i in range(3):
+        g = c * p[4 + i] + s * p[7 + i]     # g(phi); g' below, g'' = -g
+        dg = -s * p[4 + i] + c * p[7 + i]
+        y[i] = p[i] + r * g
+        y[3 + i] = r * dg * p1
+        y[6 + i] = r * (-g * p1 ** 2 + dg * p2)
+        y[9 + i] = r * (-dg * p1 ** 3 - 3.0 * g * p1 * p2 + dg * p3)
+        y[12 + i] = r * (g * p1 ** 4 - 6.0 * dg * p1 ** 2 * p2
+                         - g * (3.0 * p2 ** 2 + 4.0 * p1 * p3) + dg * p4)
     y[15] = p[14]
     return y
 

@@ -240,7 +240,8 @@ def solve3(m, b):
     det = m[0, 0] * c00 + m[0, 1] * c01 + m[0, 2] * c02
     out = np.empty(3)
     if det == 0.0 or not np.isfinite(det):
-        out[:] = np.nan
+        for i in range(3):
+            out[i] = np.nan
         return out
     c10 = m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]
     c11 = m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]
@@ -488,10 +489,11 @@ def _mass_matrix_into(robot, frames, bodies, scratch, mass):
     """M(q) of filled frames and bodies into `mass`: one pass per column."""
     zero, unit, column = scratch[_SCRATCH_ROWS], scratch[_SCRATCH_ROWS + 1], \
         scratch[_SCRATCH_ROWS + 2]
-    zero[:] = 0.0
+    for i in range(3):
+        zero[i] = 0.0
     for j in range(3):
-        unit[:] = 0.0
-        unit[j] = 1.0
+        for i in range(3):
+            unit[i] = 1.0 if i == j else 0.0
         _newton_euler(robot, frames, bodies, zero, unit, zero, zero,
                       scratch, column)
         for i in range(3):
@@ -646,8 +648,9 @@ def wrist_position_pose(robot, q):
 def wrist_velocity_pose(robot, q, dq):
     """Position p and velocity J(q) dq of the wrist centre, one pose."""
     jet = np.empty((3, 2))
-    jet[:, 0] = q
-    jet[:, 1] = dq
+    for i in range(3):
+        jet[i, 0] = q[i]
+        jet[i, 1] = dq[i]
     out = wrist_position_jet(robot, jet)
     return out[:, 0], out[:, 1]
 
@@ -688,9 +691,14 @@ def wrist_jacobian_pose(robot, q):
 def wrist_jacobian_dot_pose(robot, q, dq):
     """The vector J'(q, dq) dq of one pose."""
     jet = np.zeros((3, 3))
-    jet[:, 0] = q
-    jet[:, 1] = dq
-    return 2.0 * wrist_position_jet(robot, jet)[:, 2]
+    for i in range(3):
+        jet[i, 0] = q[i]
+        jet[i, 1] = dq[i]
+    position = wrist_position_jet(robot, jet)
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = 2.0 * position[i, 2]
+    return out
 
 
 # Codes returned by inverse_kinematics_pose in place of a solution.
@@ -768,11 +776,16 @@ def inverse_kinematics_jet(robot, target, right, elbow_up):
     order = target.shape[1]
     q_jet = np.zeros((3, order))
     # A contiguous copy: the same compiled variant as check_path's calls.
-    q0, status = inverse_kinematics_pose(robot, target[:, 0].copy(), right,
-                                         elbow_up)
-    q_jet[:, 0] = q0
+    point = np.empty(3)
+    for i in range(3):
+        point[i] = target[i, 0]
+    q0, status = inverse_kinematics_pose(robot, point, right, elbow_up)
+    for i in range(3):
+        q_jet[i, 0] = q0[i]
     if status != IK_OK:
-        q_jet[:] = np.nan
+        for i in range(3):
+            for n in range(order):
+                q_jet[i, n] = np.nan
         return q_jet, status
     frames, sincos = _jet_workspace(order)
     _jet_column(robot, q_jet, _FIRST_ORDER, frames, sincos)
@@ -782,7 +795,9 @@ def inverse_kinematics_jet(robot, target, right, elbow_up):
         _jet_column(robot, q_jet, n, frames, sincos)
         for i in range(3):
             residual[i] = target[i, n] - frames[4, i, 3, n]
-        q_jet[:, n] = solve3(jac, residual)
+        step = solve3(jac, residual)
+        for i in range(3):
+            q_jet[i, n] = step[i]
         if n + 1 < order:
             _jet_column(robot, q_jet, n, frames, sincos)
     return q_jet, status

@@ -150,7 +150,10 @@ def super_twisting_update(t, x, u, p):
     p : ndarray
         :meth:`SuperTwistingParams.pack`.
     """
-    return twisting_rate(p[_ALPHA:_ALPHA + 3], u[_SGN:_SGN + 3])
+    dx = np.empty(3)
+    for i in range(3):
+        dx[i] = twisting_rate(p[_ALPHA + i], u[_SGN + i])
+    return dx
 
 
 @njit(cache=True)
@@ -159,18 +162,15 @@ def super_twisting_output(t, x, u, p):
 
     Arguments as in :func:`super_twisting_update`.
     """
-    beta = p[_BETA:_BETA + 3]
-    theta = u[_THETA:_THETA + 3]
-    error_rate = u[_DTHETA:_DTHETA + 3] - u[_DTHETA_D:_DTHETA_D + 3]
-    sliding = sliding_variable(beta, theta - u[_THETA_D:_THETA_D + 3],
-                               error_rate)
     y = np.empty(6)
-    y[0:3] = (equivalent_control(p[_B:_B + 3], p[_K:_K + 3], beta, error_rate,
-                                 u[_DDTHETA_D:_DDTHETA_D + 3], theta,
-                                 u[_Q_HAT:_Q_HAT + 3])
-              + twisting_term(p[_LAMBDA:_LAMBDA + 3], sliding,
-                              u[_SGN:_SGN + 3], x))
-    y[3:6] = sliding
+    for i in range(3):
+        beta, theta = p[_BETA + i], u[_THETA + i]
+        error_rate = u[_DTHETA + i] - u[_DTHETA_D + i]
+        sliding = sliding_variable(beta, theta - u[_THETA_D + i], error_rate)
+        y[i] = (equivalent_control(p[_B + i], p[_K + i], beta, error_rate,
+                                   u[_DDTHETA_D + i], theta, u[_Q_HAT + i])
+                + twisting_term(p[_LAMBDA + i], sliding, u[_SGN + i], x[i]))
+        y[3 + i] = sliding
     return y
 
 
