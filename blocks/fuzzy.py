@@ -734,7 +734,8 @@ def switching_output(t, x, u, p):
         dS = p[_WC + i] * (S - x[i])
         y[3 + i] = dS
         if mode == 0:
-            y[i] = np.sign(S)
+            # np.sign, NaN and zero kept, without its ufunc machinery
+            y[i] = 1.0 if S > 0.0 else -1.0 if S < 0.0 else S
         elif mode == 1:
             y[i] = min(max(S / p[_PHI + i], -1.0), 1.0)
         else:

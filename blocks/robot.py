@@ -239,7 +239,7 @@ def solve3(m, b):
     c02 = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
     det = m[0, 0] * c00 + m[0, 1] * c01 + m[0, 2] * c02
     out = np.empty(3)
-    if det == 0.0 or not np.isfinite(det):
+    if det == 0.0 or not math.isfinite(det):
         for i in range(3):
             out[i] = np.nan
         return out
@@ -717,7 +717,9 @@ def inverse_kinematics_pose(robot, p, right, elbow_up):
     """
     d1, a2, a3 = robot[_D + 0], robot[_A + 1], robot[_A + 2]
     d3, d4 = robot[_D + 2], robot[_D4]
-    q = np.full(3, np.nan)
+    q = np.empty(3)
+    for i in range(3):
+        q[i] = np.nan
     if not (math.isfinite(p[0]) and math.isfinite(p[1])
             and math.isfinite(p[2])):
         return q, IK_NOT_FINITE

@@ -127,7 +127,7 @@ def twisting_term(lam, sliding, sgn, w):
     `sgn` is the switching function's value (the plain sign of S, or a
     smoothed one) and `w` the integral state of :func:`twisting_rate`.
     """
-    return -lam * np.sqrt(np.abs(sliding)) * sgn - w
+    return -lam * math.sqrt(abs(sliding)) * sgn - w
 
 
 @njit(cache=True)
