@@ -13,9 +13,9 @@ compiled code, so each equation is written once.
 Kernels are written component by component, as loops over the three
 joints, rather than as numpy array expressions on slices: numba compiles an
 array expression into a broadcasting loop of its own, which made the first
-compilation of the paper's diagram about a sixth longer (paired runs from
-empty caches, 38 s against 32 s on the same loaded machine), and each one
-allocates a temporary on every call.
+compilation of the paper's diagram about a sixth longer (42.6 s against
+36.4 s, mean of three runs from empty caches made two at a time, old and
+new side by side), and each one allocates a temporary on every call.
 """
 
 from __future__ import annotations
