@@ -407,8 +407,8 @@ def fuzzy_surface_pose(s_n, ds_n, rules):
     # Inference: AND = min, accumulation = max; only rules with both
     # memberships nonzero can raise a clip level above zero.
     cut = scratch[n_ds:n_ds + n_out]
-    for level in range(n_out):
-        cut[level] = 0.0
+    for t in range(n_out):
+        cut[t] = 0.0
     for i in range(n_s):
         row = mf_s + i * count_s + ks
         mu = _interp(xs[ks], xs[ks + 1], rules[row], rules[row + 1], s_n)
