@@ -284,6 +284,9 @@ def test_switching_modes_through_params():
     np.testing.assert_array_equal(y[:3], np.clip(S / 1e-3, -1, 1))
     y = block.output(0.0, xi, S, params={"stc_sign": "sign"})
     np.testing.assert_array_equal(y[:3], np.sign(S))
+    edges = np.array([0.0, np.nan, -2.0])      # np.sign keeps 0 and NaN
+    y = block.output(0.0, edges, edges, params={"stc_sign": "sign"})
+    np.testing.assert_array_equal(y[:3], np.sign(edges))
     np.testing.assert_allclose(block.dynamics(0.0, xi, S), dS, rtol=1e-12)
 
 
