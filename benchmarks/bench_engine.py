@@ -4,6 +4,7 @@ Run by hand::
 
     python benchmarks/bench_engine.py [--case paper|test] [--horizon 6]
         [--pc-horizon 0.05] [--batch 256] [--batch-horizon 0.2]
+        [--first-launches 3]
 
 On one diagram it measures, from one run:
 
@@ -20,9 +21,11 @@ On one diagram it measures, from one run:
 * the one-off compilation, uncached (fresh engine and numba cache
   directories, so every kernel compiles) and cached (a new process that
   loads it), each in a subprocess timed from launch, and ``flexforce
-  run`` timed from launch to the start of its simulation, with empty
-  caches and three times with them filled. The compilations use the
-  command line's LLVM level (NUMBA_OPT=1 unless set).
+  run`` timed from launch to the start of its simulation,
+  ``--first-launches`` times with empty caches (3 by default: one such
+  launch varies by a few seconds with the machine's load) and three times
+  with them filled. The compilations use the command line's LLVM level
+  (NUMBA_OPT=1 unless set).
 
 Comparisons are made over the same window because the cost per simulated
 second changes along the task.
@@ -266,8 +269,13 @@ def main():
                         help="python-control runs, s")
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--batch-horizon", type=float, default=0.2)
+    parser.add_argument("--first-launches", type=int, default=3,
+                        help="flexforce run launches with empty caches")
     parser.add_argument("--child-compile", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.first_launches < 0:
+        parser.error(f"--first-launches: must be >= 0, got "
+                     f"{args.first_launches}")
     if args.child_compile:
         child_compile(args.child_compile)
         return
@@ -283,8 +291,11 @@ def main():
         uncached = compile_in_subprocess(args.case, env)
         cached = compile_in_subprocess(args.case, env)
         launches = [run_launch(env, Path(fresh) / "run") for _ in range(3)]
-    with tempfile.TemporaryDirectory() as fresh:
-        first_launch = run_launch(fresh_caches(fresh), Path(fresh) / "run")
+    first_launches = []
+    for _ in range(args.first_launches):
+        with tempfile.TemporaryDirectory() as fresh:
+            first_launches.append(run_launch(fresh_caches(fresh),
+                                             Path(fresh) / "run"))
     compiled = compile_diagram(case.diagram)
 
     simulate = compiled.simulate
@@ -368,8 +379,9 @@ def main():
     print(f"  cached:   {cached['compile_time']:.2f} s loading "
           f"(from cache: {cached['from_cache']}), "
           f"{cached['launch_to_ready']:.1f} s from launch")
-    print(f"  `flexforce run`, launch to the simulation's start: "
-          f"{first_launch:.1f} s with empty caches, every kernel compiling "
+    print(f"  `flexforce run`, launch to the simulation's start: with empty "
+          f"caches, every kernel compiling, "
+          f"{', '.join(f'{t:.1f}' for t in first_launches)} s "
           f"(target < 30 s);\n    cached: "
           f"{', '.join(f'{t:.2f}' for t in launches)} s (target < 3 s)")
 
