@@ -1,4 +1,4 @@
-"""Tests of the compiled simulation engine, analysis/engine.py.
+"""Tests of the compiled simulation engine, analysis/engine/.
 
 The diagrams are assembled here from the blocks that exist (plant, wall,
 circle reference) and from small KernelSystem blocks defined below: a

@@ -1,0 +1,571 @@
+"""Compiling a diagram for the engine and running it, one member or a batch."""
+
+from __future__ import annotations
+
+import concurrent.futures
+import difflib
+import sys
+import threading
+import time
+
+import numba
+import numpy as np
+
+from .codegen import REPORT_SIZE, cache_directory, generate_source, load_module
+from .graph import (blocks_of, check_block, csr, evaluation_order,
+                    source_digests)
+from .results import SimulationResult
+from .stability import StabilityReport, rk4_factor, rk4_step_limit
+
+DEFAULT_DT = 1e-4
+"""Default integration step, s."""
+
+DEFAULT_STATE_BOUND = 1e6
+"""Default bound on the magnitude of every state (SI units)."""
+
+
+def compile_diagram(system, *, cache_dir=None, announce=True):
+    """Compile a diagram of KernelSystem blocks for the engine.
+
+    Parameters
+    ----------
+    system : control.InterconnectedSystem
+        A continuous-time diagram built with :func:`control.interconnect`
+        whose subsystems are :class:`~flexforce.blocks.system.KernelSystem`.
+    cache_dir : str or Path, optional
+        Where the generated source and numba's machine code are kept;
+        :func:`cache_directory` by default.
+    announce : bool, optional
+        Print a message on stderr when the diagram is compiled for the
+        first time (it takes tens of seconds).
+
+    Returns
+    -------
+    CompiledDiagram
+
+    Raises
+    ------
+    TypeError, ValueError
+        If a subsystem is not a KernelSystem, is discrete-time, has kernels
+        that are not importable compiled functions, or kernels whose sizes
+        or feedthrough disagree with its declaration.
+    """
+    start = time.perf_counter()
+    blocks = blocks_of(system)
+    groups = evaluation_order(system, blocks)
+    kernels = [b.system.output_kernel for b in blocks] + [
+        b.system.update_kernel for b in blocks if b.system.nstates]
+    source, loops = generate_source(system, blocks, groups,
+                                     source_digests(kernels))
+    module, in_process = load_module(
+        source, cache_dir or cache_directory(), announce,
+        check=lambda: [check_block(block) for block in blocks])
+    compiled = CompiledDiagram(system, blocks, groups, loops, module, source)
+    if not in_process:
+        compiled._warm_up()
+    compiled.compile_time = time.perf_counter() - start
+    stats = module.simulate_member.stats
+    compiled.from_cache = in_process or (
+        sum(stats.cache_hits.values()) > 0
+        and not sum(stats.cache_misses.values()))
+    return compiled
+
+
+def simulate(system, duration, **options):
+    """Compile `system` (or reuse its compilation) and simulate it.
+
+    Parameters
+    ----------
+    system : control.InterconnectedSystem
+    duration : float
+        Simulated time, s.
+    **options
+        Keywords of :meth:`CompiledDiagram.simulate`, plus ``cache_dir``
+        and ``announce`` of :func:`compile_diagram`.
+
+    Returns
+    -------
+    SimulationResult
+    """
+    compile_options = {k: options.pop(k) for k in ("cache_dir", "announce")
+                       if k in options}
+    return compile_diagram(system, **compile_options).simulate(
+        duration, **options)
+
+
+def simulate_compiled(diagram, scenario, *, horizon, params=None,
+                      initial=None, progress=False):
+    """Run a diagram on a scenario's task with the engine.
+
+    The compiled path of :func:`flexforce.analysis.simulate.simulate`: the
+    scenario's ``solver.dt`` is the step and ``solver.log_rate`` the
+    logging rate (a whole number of steps per sample), blocks with a
+    ``sample_period`` attribute are sampled, and a state beyond
+    :data:`~flexforce.analysis.simulate.DIVERGENCE_BOUND` stops the run.
+
+    Parameters
+    ----------
+    diagram : control.InterconnectedSystem
+    scenario : Scenario
+    horizon : float
+        Simulated time, s.
+    params : dict, optional
+        Flat params overriding the blocks'.
+    initial : array_like, shape (diagram.nstates,), optional
+        Initial state; the task's
+        (:func:`~flexforce.analysis.simulate.initial_state`) by default.
+    progress : bool, optional
+        Say on stderr when compiling and when the run is done.
+
+    Returns
+    -------
+    flexforce.analysis.results.SimulationResult
+        Signals on the uniform log grid; ``meta`` adds ``compile_time_s``
+        and ``sample_periods`` to the usual keys.
+
+    Raises
+    ------
+    SimulationDiverged
+        If the run stopped; its ``result`` holds the run up to the stop.
+    """
+    from ..errors import SimulationDiverged
+    from ..simulate import (DIVERGENCE_BOUND, _steps_per_log, engine_outputs,
+                           initial_state, member_result)
+
+    solver = scenario.solver
+    compiled = compile_diagram(diagram, announce=True)
+    if initial is None:
+        initial = initial_state(diagram, scenario, params,
+                                engine_outputs(compiled))
+    result = compiled.simulate(
+        horizon, dt=solver.dt, x0=initial, params=params or {},
+        log_every=_steps_per_log(solver), state_bound=DIVERGENCE_BOUND)
+    meta = {"engine": "compiled", "solver": f"RK4, dt = {solver.dt:g} s",
+            "wall_time_s": result.wall_time,
+            "compile_time_s": compiled.compile_time,
+            "rhs_evaluations": int(result.rhs_evaluations[0]),
+            "sample_periods": result.sample_periods,
+            "status": "ok" if result.finished[0] else "diverged"}
+    if progress:
+        print(f"  simulated {horizon:g} s in {result.wall_time:.2f} s "
+              f"(compiled engine)", file=sys.stderr, flush=True)
+    if not result.finished[0]:
+        meta["reason"] = result.reasons[0]
+    run = member_result(result, 0, meta)
+    if not result.finished[0]:
+        raise SimulationDiverged(f"simulation diverged: {result.reasons[0]}",
+                                 run)
+    return run
+
+
+class CompiledDiagram:
+    """A diagram compiled by :func:`compile_diagram`.
+
+    Attributes
+    ----------
+    system : control.InterconnectedSystem
+    order : list of str
+        Block names in evaluation order.
+    cycles : list of list of str
+        Groups of feedthrough blocks that feed each other (block-level
+        cycles), evaluated repeatedly until their inputs repeat.
+    state_labels, output_labels, input_labels : list of str
+        The diagram's, as python-control names them.
+    compile_time : float
+        Seconds spent in :func:`compile_diagram`: code generation plus
+        compilation, or loading the cached machine code.
+    from_cache : bool
+        True when the machine code came from the cache.
+    source : str
+        The generated source.
+    """
+
+    def __init__(self, system, blocks, groups, cycles, module, source):
+        self.system = system
+        self._blocks = blocks
+        self._module = module
+        self.order = [blocks[i].name for group in groups for i in group]
+        self.cycles = cycles
+        self.source = source
+        self.state_labels = list(system.state_labels)
+        self.output_labels = list(system.output_labels)
+        self.input_labels = list(system.input_labels)
+        n_outputs = system.connect_map.shape[1]
+        self._n_signals = n_outputs + system.connect_map.shape[0]
+        self._wiring = csr(system.connect_map)
+        self._output_map = np.zeros((system.noutputs, self._n_signals))
+        self._output_map[:, :system.output_map.shape[1]] = system.output_map
+        self._signal_labels = (
+            [f"{b.name}.{label}" for b in blocks
+             for label in b.system.output_labels]
+            + [f"{b.name}.{label}" for b in blocks
+               for label in b.system.input_labels])
+        self._keys = set(system.params)
+        for b in blocks:
+            self._keys.update(b.system.params)
+        self.compile_time = 0.0
+        self.from_cache = False
+
+    # -- argument preparation ------------------------------------------------
+
+    def _packed_params(self, members):
+        """Per block, the (N, P) matrix of packed parameters of the members.
+
+        A member's flat dict overrides the diagram's params, which override
+        the block's own, as python-control merges them.
+        """
+        packed = []
+        for b in self._blocks:
+            base = {**b.system.params, **self.system.params}
+            rows = [b.system.block_params.updated({**base, **flat}).pack()
+                    for flat in members]
+            packed.append(np.ascontiguousarray(np.array(rows, dtype=float)))
+        return tuple(packed)
+
+    def _members(self, params, x0, inputs):
+        """The batch: params dicts, initial states (N, nx), held inputs."""
+        if params is None or isinstance(params, dict):
+            param_list, sizes = [params or {}], set()
+        else:
+            param_list = list(params)
+            if not param_list:
+                raise ValueError("params: an empty batch")
+            sizes = {len(param_list)}
+        x0 = np.zeros(len(self.state_labels)) if x0 is None else \
+            np.asarray(x0, dtype=float)
+        inputs = self._input_values(inputs)
+        sizes |= {array.shape[0] for array in (x0, inputs) if array.ndim == 2}
+        if len(sizes) > 1:
+            raise ValueError(f"params, x0 and inputs give different batch "
+                             f"sizes {sorted(sizes)}")
+        count = sizes.pop() if sizes else 1
+        if len(param_list) == 1:
+            param_list = param_list * count
+        for flat in param_list:
+            for key in flat:
+                if key not in self._keys:
+                    close = difflib.get_close_matches(key, self._keys, 3)
+                    hint = f"; did you mean {close}?" if close else \
+                        f"; the diagram's keys are {sorted(self._keys)}"
+                    raise ValueError(f"params: unknown key {key!r}{hint}")
+        nx = len(self.state_labels)
+        if x0.shape not in ((nx,), (count, nx)):
+            raise ValueError(f"x0: must have shape ({nx},) or ({count}, "
+                             f"{nx}) for the states {self.state_labels}, "
+                             f"got {x0.shape}")
+        x0 = np.array(np.broadcast_to(x0, (count, nx)), order="C")
+        inputs = np.broadcast_to(inputs, (count, len(self.input_labels)))
+        const = np.ascontiguousarray(inputs @ self.system.input_map.T)
+        return param_list, x0, const
+
+    def _input_values(self, inputs):
+        nu = len(self.input_labels)
+        if inputs is None:
+            return np.zeros(nu)
+        if isinstance(inputs, dict):
+            values = np.zeros(nu)
+            for label, value in inputs.items():
+                if label not in self.input_labels:
+                    raise ValueError(f"inputs: {label!r} is not an input of "
+                                     f"the diagram ({self.input_labels})")
+                values[self.input_labels.index(label)] = value
+            return values
+        values = np.asarray(inputs, dtype=float)
+        if values.shape[-1:] != (nu,) or values.ndim > 2:
+            raise ValueError(f"inputs: must have shape ({nu},) or (N, {nu}) "
+                             f"for {self.input_labels}, got {values.shape}")
+        return values
+
+    @staticmethod
+    def _select(labels, wanted, what):
+        """Indices of `wanted` labels; a base name selects name[0], ..."""
+        if wanted is None:
+            return list(range(len(labels)))
+        chosen = []
+        for name in wanted:
+            hits = [i for i, label in enumerate(labels)
+                    if label == name or label.split("[")[0] == name]
+            if not hits:
+                raise ValueError(f"{what}: no signal named {name!r} among "
+                                 f"{labels}")
+            chosen += hits
+        return chosen
+
+    def _sampling(self, sample_periods, dt):
+        names = [b.name for b in self._blocks]
+        every = np.zeros(len(names), dtype=np.int64)
+        period = np.zeros(len(names))
+        for name in sample_periods or {}:
+            if name not in names:
+                raise ValueError(f"sample_periods: no block named {name!r} "
+                                 f"in the diagram (blocks: {names})")
+        chosen = {b.name: b.system.sample_period for b in self._blocks
+                  if getattr(b.system, "sample_period", None)}
+        chosen.update(sample_periods or {})
+        for name, value in chosen.items():
+            if not value:
+                continue
+            ratio = float(value) / dt
+            if not value > 0 or abs(ratio - round(ratio)) > 1e-6 * ratio:
+                raise ValueError(
+                    f"sample_periods[{name!r}]: the period {value!r} s must "
+                    f"be a positive whole multiple of dt = {dt!r} s")
+            every[names.index(name)] = round(ratio)
+            period[names.index(name)] = float(value)
+        return every, period
+
+    def _ranges(self):
+        return [np.array([getattr(b, field) for b in self._blocks],
+                         dtype=np.int64)
+                for field in ("output_start", "output_stop", "state_start",
+                              "state_stop")]
+
+    # -- simulation ----------------------------------------------------------
+
+    def simulate(self, duration, *, dt=DEFAULT_DT, x0=None, params=None,
+                 inputs=None, sample_periods=None, log_every=1,
+                 log_outputs=None, log_states=None,
+                 state_bound=DEFAULT_STATE_BOUND, output_bounds=None,
+                 t0=0.0, threads=None, max_log_bytes=4 * 2 ** 30):
+        """Simulate one member or a batch with fixed-step RK4.
+
+        Parameters
+        ----------
+        duration : float
+            Simulated time, s; a whole number of steps `dt`.
+        dt : float, optional
+            Integration step, s (1e-4 by default).
+        x0 : array_like, shape (nstates,) or (N, nstates), optional
+            Initial states in :attr:`state_labels` order; zeros by default.
+        params : dict or sequence of dict, optional
+            Flat parameter dicts as python-control's ``params=`` takes
+            them (``{"stc_alpha": 300}``); a sequence makes a batch, one
+            member per dict. Keys override the blocks' defaults.
+        inputs : array_like or dict, optional
+            Constant values of the diagram's external inputs, shape
+            (ninputs,) or (N, ninputs), or ``{label: value}``; 0 by default.
+        sample_periods : dict, optional
+            ``{block name: T_s}`` for blocks sampled with a zero-order
+            hold; each T_s a whole multiple of `dt`. A block's attribute
+            ``sample_period`` (which the diagram builder sets for a digital
+            controller) is the default; None or 0 makes a block continuous.
+        log_every : int, optional
+            Log every this many steps (1: every step).
+        log_outputs : list of str, optional
+            Diagram outputs to log (a base name such as ``"tau"`` selects
+            ``tau[0..2]``); all by default.
+        log_states : list of str or False, optional
+            States to log; all by default, none with False.
+        state_bound : float, optional
+            Stop a member when a state's magnitude exceeds this.
+        output_bounds : dict, optional
+            ``{output label or base name: bound}``: stop a member when the
+            magnitude of that diagram output exceeds the bound.
+        t0 : float, optional
+            Initial time, s.
+        threads : int, optional
+            Members run in parallel on this many threads (the compiled loop
+            releases the GIL); numba's thread count (the cores) by default.
+        max_log_bytes : int, optional
+            Refuse to allocate logs larger than this.
+
+        Returns
+        -------
+        SimulationResult
+        """
+        return self._run(
+            duration, dt=dt, x0=x0, params=params, inputs=inputs,
+            sample_periods=sample_periods, log_every=log_every,
+            log_outputs=log_outputs, log_states=log_states,
+            state_bound=state_bound, output_bounds=output_bounds, t0=t0,
+            threads=threads, max_log_bytes=max_log_bytes)[0]
+
+    def _run(self, duration, *, dt, x0, params, inputs, sample_periods,
+             log_every, log_outputs, log_states, state_bound, output_bounds,
+             t0, threads, max_log_bytes):
+        """simulate(), also returning the state derivatives at t0."""
+        module = self._module
+        dt = float(dt)
+        if not dt > 0:
+            raise ValueError(f"dt: must be > 0, got {dt!r}")
+        steps = float(duration) / dt
+        if duration < 0 or abs(steps - round(steps)) > 1e-6 * max(steps, 1):
+            raise ValueError(f"duration: {duration!r} s must be a "
+                             f"non-negative whole number of steps dt = {dt!r}")
+        nsteps = int(round(steps))
+        log_every = int(log_every)
+        if log_every < 1:
+            raise ValueError(f"log_every: must be >= 1, got {log_every!r}")
+        param_list, x0, const = self._members(params, x0, inputs)
+        count = x0.shape[0]
+        packed = self._packed_params(param_list)
+        every, period = self._sampling(sample_periods, dt)
+
+        out_rows = self._select(self.output_labels, log_outputs, "log_outputs")
+        state_rows = [] if log_states is False else self._select(
+            self.state_labels, log_states, "log_states")
+        n_log = nsteps // log_every + 1
+        size = count * n_log * (len(out_rows) + len(state_rows)) * 8
+        if size > max_log_bytes:
+            raise ValueError(
+                f"the logs would take {size / 2 ** 30:.1f} GiB (> "
+                f"max_log_bytes); raise log_every or log fewer signals with "
+                f"log_outputs= and log_states=")
+        bound_rows, bound_values = [], []
+        for name, bound in (output_bounds or {}).items():
+            rows = self._select(self.output_labels, [name], "output_bounds")
+            bound_rows += rows
+            bound_values += [float(bound)] * len(rows)
+        log_y = np.full((count, n_log, len(out_rows)), np.nan)
+        log_x = np.full((count, n_log, len(state_rows)), np.nan)
+        report = np.zeros((count, REPORT_SIZE))
+        derivative = np.full(x0.shape, np.nan)
+        state_bounds = np.full(len(self.state_labels), float(state_bound))
+        shared = (
+            *self._wiring, every, period, *self._ranges(),
+            np.int64(log_every), *csr(self._output_map[out_rows]),
+            np.array(state_rows, dtype=np.int64), state_bounds,
+            *csr(self._output_map[bound_rows]),
+            np.array(bound_values, dtype=float))
+
+        def run(m):
+            module.simulate_member(
+                float(t0), dt, np.int64(nsteps), x0[m],
+                tuple(p[m] for p in packed), const[m], *shared, log_y[m],
+                log_x[m], report[m], derivative[m])
+
+        start = time.perf_counter()
+        _run_members(run, count, threads)
+        wall = time.perf_counter() - start
+        result = SimulationResult._from_report(
+            self, report, t0 + np.arange(n_log) * log_every * dt,
+            log_y, log_x, [self.output_labels[i] for i in out_rows],
+            [self.state_labels[i] for i in state_rows], bound_rows,
+            bound_values, state_bound, param_list, dict(
+                dt=dt, sample_periods={
+                    b.name: float(period[i])
+                    for i, b in enumerate(self._blocks) if every[i]},
+                wall_time=wall, compile_time=self.compile_time))
+        return result, derivative
+
+    def _warm_up(self):
+        """Compile (or load) the loop for the argument types simulate uses."""
+        self.simulate(0.0, state_bound=-1.0)
+
+    def evaluate(self, t, x, params=None, inputs=None):
+        """One continuous evaluation of the diagram.
+
+        Parameters
+        ----------
+        t : float
+        x : array_like, shape (nstates,)
+        params : dict, optional
+        inputs : array_like or dict, optional
+
+        Returns
+        -------
+        dx : ndarray, shape (nstates,)
+            State derivative (every block continuous).
+        y : ndarray, shape (noutputs,)
+            Diagram outputs.
+        """
+        x = np.asarray(x, dtype=float)
+        if x.shape != (len(self.state_labels),) or not (
+                params is None or isinstance(params, dict)):
+            raise ValueError("evaluate: one state vector and one params dict")
+        result, derivative = self._run(
+            0.0, dt=DEFAULT_DT, x0=x, params=params, inputs=inputs,
+            sample_periods={b.name: None for b in self._blocks},
+            log_every=1, log_outputs=None,
+            log_states=False, state_bound=np.inf, output_bounds=None,
+            t0=float(t), threads=1, max_log_bytes=np.inf)
+        return derivative[0], result.outputs[0, 0]
+
+    def rk4_stability(self, x, dt=DEFAULT_DT, t=0.0, params=None,
+                      inputs=None):
+        """Linear stability of RK4 at step `dt` about the state `x`.
+
+        The Jacobian of the (continuous) diagram is taken by central
+        differences, and each eigenvalue lambda is checked against RK4's
+        stability region ``|R(lambda dt)| <= 1``. The result is local: it
+        holds near `x` and, for switching blocks, on the same side of the
+        switching surface.
+
+        Notes
+        -----
+        RK4's region crosses the negative real axis at ``lambda dt =
+        -2.785`` and the imaginary axis at ``|lambda dt| = 2.828``. In the
+        paper task the joints ring at 600 to 1200 rad/s, but the fastest
+        mode comes from the super-twisting term: about -1.5e4 rad/s at the
+        start (a limit of 1.8e-4 s, so ``dt = 1e-4`` s has a margin of
+        1.8) and about 4.7e3 rad/s once sliding (limit 6e-4 s). The check
+        is local: that start mode scales with lambda, and lambda = 80 puts
+        its limit at 9e-5 s, yet runs with lambda = 80 and 160 at ``dt =
+        1e-4`` s stay bounded because the state leaves that region within
+        a few steps. A mode that stays outside the region makes the run
+        diverge, which stops the member (see the tests' stiff damping).
+
+        Parameters
+        ----------
+        x : array_like, shape (nstates,)
+        dt : float, optional
+        t : float, optional
+        params : dict, optional
+        inputs : array_like or dict, optional
+
+        Returns
+        -------
+        StabilityReport
+        """
+        x = np.asarray(x, dtype=float)
+        jacobian = np.empty((x.size, x.size))
+        for i in range(x.size):
+            h = 1e-6 * max(1.0, abs(x[i]))
+            up, down = x.copy(), x.copy()
+            up[i] += h
+            down[i] -= h
+            jacobian[:, i] = (self.evaluate(t, up, params, inputs)[0]
+                              - self.evaluate(t, down, params, inputs)[0]) \
+                / (2 * h)
+        eigenvalues = np.linalg.eigvals(jacobian)
+        eigenvalues = eigenvalues[np.argsort(-np.abs(eigenvalues))]
+        # Finite differences leave tiny positive real parts on undamped
+        # modes; treat them as on the imaginary axis.
+        tolerance = 1e-6 * np.abs(eigenvalues) + 1e-9
+        decaying = eigenvalues.real <= tolerance
+        modes = eigenvalues[decaying]
+        modes = modes.real.clip(max=0.0) + 1j * modes.imag
+        return StabilityReport(
+            eigenvalues=eigenvalues, dt=float(dt),
+            amplification=float(rk4_factor(modes * dt).max(initial=0.0)),
+            dt_limit=float(min((rk4_step_limit(z) for z in modes),
+                               default=np.inf)),
+            unstable=eigenvalues[~decaying])
+
+
+def _run_members(run, count, threads):
+    """Call run(m) for every member, spread over threads as they free up.
+
+    Members are handed out one at a time, so a member that stops early
+    frees its thread for the next one.
+    """
+    threads = min(count, threads or numba.config.NUMBA_NUM_THREADS)
+    if threads <= 1:
+        for m in range(count):
+            run(m)
+        return
+    members = iter(range(count))
+    lock = threading.Lock()
+
+    def worker():
+        while True:
+            with lock:
+                m = next(members, None)
+            if m is None:
+                return
+            run(m)
+
+    with concurrent.futures.ThreadPoolExecutor(threads) as pool:
+        for future in [pool.submit(worker) for _ in range(threads)]:
+            future.result()
+
