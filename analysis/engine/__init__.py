@@ -59,7 +59,9 @@ implementation built from python-control's own interconnection.
 
 Compilation takes tens of seconds the first time: numba compiles every
 kernel (when its own cache is empty), then LLVM optimises them once more
-inside the fused loop; a cached diagram loads in well under a second. The
+inside the fused loop; a cached diagram loads in well under a second.
+Helper processes, one per further CPU, compile some of the kernels
+meanwhile (:mod:`.parallel`). The
 ``flexforce`` command compiles at LLVM level 1 (``NUMBA_OPT=1`` unless
 set), which on the paper's diagram shortened a first, uncached
 compilation by about a tenth (31.5 s to 28.3 s) and left the run's speed
@@ -69,8 +71,9 @@ NUMBA_OPT is set.
 The subpackage follows those steps: :mod:`.graph` reads the diagram
 (blocks, evaluation order, checks), :mod:`.codegen` writes and caches the
 fused loop, :mod:`.compiled` compiles and runs it (one member or a batch),
-:mod:`.results` holds what a run returns and :mod:`.stability` RK4's
-stability about a state.
+:mod:`.parallel` shares the kernels' first compilation with helper
+processes, :mod:`.results` holds what a run returns and :mod:`.stability`
+RK4's stability about a state.
 
 Examples
 --------

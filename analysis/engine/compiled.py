@@ -14,6 +14,7 @@ import numpy as np
 from .codegen import REPORT_SIZE, cache_directory, generate_source, load_module
 from .graph import (blocks_of, check_block, csr, evaluation_order,
                     source_digests)
+from .parallel import compile_kernels
 from .results import SimulationResult
 from .stability import StabilityReport, rk4_factor, rk4_step_limit
 
@@ -24,7 +25,7 @@ DEFAULT_STATE_BOUND = 1e6
 """Default bound on the magnitude of every state (SI units)."""
 
 
-def compile_diagram(system, *, cache_dir=None, announce=True):
+def compile_diagram(system, *, cache_dir=None, announce=True, helpers=None):
     """Compile a diagram of KernelSystem blocks for the engine.
 
     Parameters
@@ -38,6 +39,11 @@ def compile_diagram(system, *, cache_dir=None, announce=True):
     announce : bool, optional
         Print a message on stderr when the diagram is compiled for the
         first time (it takes tens of seconds).
+    helpers : int, optional
+        Helper processes that compile some of the kernels meanwhile on a
+        first use (:mod:`.parallel`); one per further CPU, at most
+        :data:`~.parallel.MAX_HELPERS`, by default, and 0 to compile
+        them in this process only.
 
     Returns
     -------
@@ -59,7 +65,8 @@ def compile_diagram(system, *, cache_dir=None, announce=True):
                                      source_digests(kernels))
     module, in_process = load_module(
         source, cache_dir or cache_directory(), announce,
-        check=lambda: [check_block(block) for block in blocks])
+        check=lambda: (compile_kernels(kernels, helpers),
+                       [check_block(block) for block in blocks]))
     compiled = CompiledDiagram(system, blocks, groups, loops, module, source)
     if not in_process:
         compiled._warm_up()
