@@ -23,8 +23,9 @@ On one diagram it measures, from one run:
   loads it), each in a subprocess timed from launch, and ``flexforce
   run`` timed from launch to the start of its simulation,
   ``--first-launches`` times with empty caches (3 by default: one such
-  launch varies by a few seconds with the machine's load) and three times
-  with them filled. The compilations use the command line's LLVM level
+  launch varies by a few seconds with the machine's load) with the helper
+  processes that compile kernels meanwhile and as many times without
+  them, alternately, and three times with the caches filled. The compilations use the command line's LLVM level
   (NUMBA_OPT=1 unless set).
 
 Comparisons are made over the same window because the cost per simulated
@@ -56,6 +57,7 @@ import numpy as np
 from numba import njit
 
 from flexforce.analysis.engine import compile_diagram
+from flexforce.analysis.engine.parallel import default_helpers
 
 SOLVERS = ("RK45", "LSODA", "BDF", "Radau")
 TESTS = Path(__file__).resolve().parent.parent / "tests"
@@ -291,11 +293,14 @@ def main():
         uncached = compile_in_subprocess(args.case, env)
         cached = compile_in_subprocess(args.case, env)
         launches = [run_launch(env, Path(fresh) / "run") for _ in range(3)]
-    first_launches = []
+    first_launches = {"default": [], "0": []}
     for _ in range(args.first_launches):
-        with tempfile.TemporaryDirectory() as fresh:
-            first_launches.append(run_launch(fresh_caches(fresh),
-                                             Path(fresh) / "run"))
+        for helpers, times in first_launches.items():
+            with tempfile.TemporaryDirectory() as fresh:
+                env = fresh_caches(fresh)
+                if helpers != "default":
+                    env["FLEXFORCE_COMPILE_HELPERS"] = helpers
+                times.append(run_launch(env, Path(fresh) / "run"))
     compiled = compile_diagram(case.diagram)
 
     simulate = compiled.simulate
@@ -379,11 +384,18 @@ def main():
     print(f"  cached:   {cached['compile_time']:.2f} s loading "
           f"(from cache: {cached['from_cache']}), "
           f"{cached['launch_to_ready']:.1f} s from launch")
-    print(f"  `flexforce run`, launch to the simulation's start: with empty "
-          f"caches, every kernel compiling, "
-          f"{', '.join(f'{t:.1f}' for t in first_launches)} s "
-          f"(target < 30 s);\n    cached: "
-          f"{', '.join(f'{t:.2f}' for t in launches)} s (target < 3 s)")
+    print("  `flexforce run`, launch to the simulation's start, with empty "
+          "caches (every kernel compiling; target < 30 s):")
+    with_helpers, alone = first_launches["default"], first_launches["0"]
+    print(f"    with helper processes ({default_helpers()}): "
+          f"{', '.join(f'{t:.1f}' for t in with_helpers)} s")
+    print(f"    without (FLEXFORCE_COMPILE_HELPERS=0): "
+          f"{', '.join(f'{t:.1f}' for t in alone)} s")
+    if with_helpers:
+        print(f"    with / without: "
+              f"{np.mean(with_helpers) / np.mean(alone):.2f} (means)")
+    print(f"  the same, cached: {', '.join(f'{t:.2f}' for t in launches)} s "
+          f"(target < 3 s)")
 
 
 if __name__ == "__main__":
