@@ -31,9 +31,11 @@ SIGNATURE = (types.float64, types.float64[::1], types.float64[::1],
 """The types a kernel ``f(t, x, u, params)`` is called with."""
 
 MAX_HELPERS = 3
-"""At most this many helper processes: past a few, the helpers' imports
-and the helper functions that several kernels share, which each process
-compiles for itself, cost more than the kernels left to share."""
+"""At most this many helper processes. Each first imports numba and
+python-control (about 2 s) and compiles for itself the functions that its
+kernels share with others', while the paper's diagram has 14 kernels, the
+largest a quarter of their compilation; one helper (on 2 CPUs) is what has
+been measured."""
 
 HELPER_TIMEOUT = 600.0
 """Seconds to wait for the helpers before compiling their share here."""
