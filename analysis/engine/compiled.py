@@ -87,14 +87,15 @@ def simulate(system, duration, **options):
     duration : float
         Simulated time, s.
     **options
-        Keywords of :meth:`CompiledDiagram.simulate`, plus ``cache_dir``
-        and ``announce`` of :func:`compile_diagram`.
+        Keywords of :meth:`CompiledDiagram.simulate`, plus ``cache_dir``,
+        ``announce`` and ``helpers`` of :func:`compile_diagram`.
 
     Returns
     -------
     SimulationResult
     """
-    compile_options = {k: options.pop(k) for k in ("cache_dir", "announce")
+    compile_options = {k: options.pop(k)
+                       for k in ("cache_dir", "announce", "helpers")
                        if k in options}
     return compile_diagram(system, **compile_options).simulate(
         duration, **options)
