@@ -808,6 +808,11 @@ def inverse_kinematics_jet(robot, target, right, elbow_up):
 # --------------------------------------------------------------------------
 # Batched public interface
 # --------------------------------------------------------------------------
+# The batch loops copy each pose's result element by element: assigning an
+# array to a slice (``out[i] = pose(...)``) makes numba compile its
+# broadcasting and the formatting of its shape-mismatch message, which
+# took 4.1 s of a fresh process's first compilation of _jacobian_batch
+# against 0.5 s with the loops.
 
 def _robot_vector(robot):
     if isinstance(robot, RobotModel):
@@ -839,8 +844,10 @@ def _flatten(*arrays):
 def _rnea_batch(robot, payload, q, dq, ddq, gravity_vector, wrist_force):
     out = np.empty_like(q)
     for i in range(q.shape[0]):
-        out[i] = rnea_pose(robot, payload[i], q[i], dq[i], ddq[i],
+        torque = rnea_pose(robot, payload[i], q[i], dq[i], ddq[i],
                            gravity_vector, wrist_force[i])
+        for j in range(3):
+            out[i, j] = torque[j]
     return out
 
 
@@ -848,7 +855,10 @@ def _rnea_batch(robot, payload, q, dq, ddq, gravity_vector, wrist_force):
 def _mass_matrix_batch(robot, payload, q):
     out = np.empty((q.shape[0], 3, 3))
     for i in range(q.shape[0]):
-        out[i] = mass_matrix_pose(robot, payload[i], q[i])
+        mass = mass_matrix_pose(robot, payload[i], q[i])
+        for j in range(3):
+            for k in range(3):
+                out[i, j, k] = mass[j, k]
     return out
 
 
@@ -857,9 +867,11 @@ def _forward_dynamics_batch(robot, payload, q, dq, torque, gravity_vector,
                             wrist_force):
     out = np.empty_like(q)
     for i in range(q.shape[0]):
-        out[i] = forward_dynamics_pose(robot, payload[i], q[i], dq[i],
-                                       torque[i], gravity_vector,
-                                       wrist_force[i])
+        ddq = forward_dynamics_pose(robot, payload[i], q[i], dq[i],
+                                    torque[i], gravity_vector,
+                                    wrist_force[i])
+        for j in range(3):
+            out[i, j] = ddq[j]
     return out
 
 
@@ -867,7 +879,10 @@ def _forward_dynamics_batch(robot, payload, q, dq, torque, gravity_vector,
 def _wrist_jet_batch(robot, q_jet):
     out = np.empty_like(q_jet)
     for i in range(q_jet.shape[0]):
-        out[i] = wrist_position_jet(robot, q_jet[i])
+        jet = wrist_position_jet(robot, q_jet[i])
+        for j in range(3):
+            for k in range(q_jet.shape[2]):
+                out[i, j, k] = jet[j, k]
     return out
 
 
@@ -875,7 +890,10 @@ def _wrist_jet_batch(robot, q_jet):
 def _jacobian_batch(robot, q):
     out = np.empty((q.shape[0], 3, 3))
     for i in range(q.shape[0]):
-        out[i] = wrist_jacobian_pose(robot, q[i])
+        jacobian = wrist_jacobian_pose(robot, q[i])
+        for j in range(3):
+            for k in range(3):
+                out[i, j, k] = jacobian[j, k]
     return out
 
 
@@ -884,8 +902,9 @@ def _ik_batch(robot, p, right, elbow_up):
     out = np.empty_like(p)
     status = np.empty(p.shape[0], dtype=np.int64)
     for i in range(p.shape[0]):
-        out[i], status[i] = inverse_kinematics_pose(robot, p[i], right,
-                                                    elbow_up)
+        q, status[i] = inverse_kinematics_pose(robot, p[i], right, elbow_up)
+        for j in range(3):
+            out[i, j] = q[j]
     return out, status
 
 
