@@ -814,15 +814,27 @@ def inverse_kinematics_jet(robot, target, right, elbow_up):
 # took 4.1 s of a fresh process's first compilation of _jacobian_batch
 # against 0.5 s with the loops.
 
+def _owned(array):
+    """A writable, C-contiguous float copy of `array`.
+
+    Every array handed to a batch loop is one: numba compiles a loop once
+    per combination of its arguments' layouts and read-only flags, and a
+    broadcast view or a model's packed vector is read-only while a
+    caller's own array is not (the command line's run compiled the
+    gravity and Jacobian loops twice, once for each).
+    """
+    return np.array(array, dtype=float, order="C")
+
+
 def _robot_vector(robot):
     if isinstance(robot, RobotModel):
-        return robot.as_array()
+        return _owned(robot.as_array())
     vec = np.asarray(robot, dtype=float)
     if vec.shape != (ROBOT_VECTOR_SIZE,):
         raise ValueError(
             f"robot: must be a RobotModel or its packed vector of "
             f"{ROBOT_VECTOR_SIZE} floats, got {robot!r}")
-    return vec
+    return _owned(vec)
 
 
 def _joint_array(name, value):
@@ -835,8 +847,8 @@ def _joint_array(name, value):
 
 def _flatten(*arrays):
     shape = np.broadcast_shapes(*(a.shape[:-1] for a in arrays))
-    flat = [np.ascontiguousarray(np.broadcast_to(a, shape + (3,)))
-            .reshape(-1, 3) for a in arrays]
+    flat = [_owned(np.broadcast_to(a, shape + (3,))).reshape(-1, 3)
+            for a in arrays]
     return shape, flat
 
 
@@ -913,11 +925,11 @@ def _payload_array(payload, shape):
     if not np.all(np.isfinite(values)) or np.any(values < 0):
         raise ValueError(f"payload: must be finite and >= 0 kg, "
                          f"got {payload!r}")
-    return np.ascontiguousarray(np.broadcast_to(values, shape)).reshape(-1)
+    return _owned(np.broadcast_to(values, shape)).reshape(-1)
 
 
 def _gravity_vector(g):
-    return as_vector("g", g, 3)
+    return _owned(as_vector("g", g, 3))
 
 
 def inverse_dynamics(q, dq, ddq, robot=PUMA560, payload=0.0, g=GRAVITY,
@@ -1023,7 +1035,7 @@ def forward_dynamics(q, dq, torque, robot=PUMA560, payload=0.0, g=GRAVITY,
 
 def _wrist_jet(q_jet, robot):
     q_jet = np.asarray(q_jet, dtype=float)
-    flat = np.ascontiguousarray(q_jet).reshape((-1,) + q_jet.shape[-2:])
+    flat = _owned(q_jet).reshape((-1,) + q_jet.shape[-2:])
     return _wrist_jet_batch(_robot_vector(robot), flat).reshape(q_jet.shape)
 
 
