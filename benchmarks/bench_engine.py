@@ -4,7 +4,7 @@ Run by hand::
 
     python benchmarks/bench_engine.py [--case paper|test] [--horizon 6]
         [--pc-horizon 0.05] [--batch 256] [--batch-horizon 0.2]
-        [--first-launches 3]
+        [--first-launches 4]
 
 On one diagram it measures, from one run:
 
@@ -22,11 +22,12 @@ On one diagram it measures, from one run:
   directories, so every kernel compiles) and cached (a new process that
   loads it), each in a subprocess timed from launch, and ``flexforce
   run`` timed from launch to the start of its simulation,
-  ``--first-launches`` times with empty caches (3 by default: one such
+  ``--first-launches`` times with empty caches (4 by default: one such
   launch varies by a few seconds with the machine's load) with the helper
   processes that compile kernels meanwhile and as many times without
-  them, alternately, and three times with the caches filled. The compilations use the command line's LLVM level
-  (NUMBA_OPT=1 unless set).
+  them (in pairs, each of the two going first in turn), and three times
+  with the caches filled. The compilations use the command line's LLVM
+  level (NUMBA_OPT=1 unless set).
 
 Comparisons are made over the same window because the cost per simulated
 second changes along the task.
@@ -271,8 +272,9 @@ def main():
                         help="python-control runs, s")
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--batch-horizon", type=float, default=0.2)
-    parser.add_argument("--first-launches", type=int, default=3,
-                        help="flexforce run launches with empty caches")
+    parser.add_argument("--first-launches", type=int, default=4,
+                        help="flexforce run launches with empty caches, "
+                             "each with and without the compile helpers")
     parser.add_argument("--child-compile", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.first_launches < 0:
@@ -294,8 +296,11 @@ def main():
         cached = compile_in_subprocess(args.case, env)
         launches = [run_launch(env, Path(fresh) / "run") for _ in range(3)]
     first_launches = {"default": [], "0": []}
-    for _ in range(args.first_launches):
-        for helpers, times in first_launches.items():
+    for launch in range(args.first_launches):
+        # In turn first and second, as the machine's speed drifts.
+        order = ["default", "0"] if launch % 2 == 0 else ["0", "default"]
+        for helpers in order:
+            times = first_launches[helpers]
             with tempfile.TemporaryDirectory() as fresh:
                 env = fresh_caches(fresh)
                 if helpers != "default":
