@@ -18,7 +18,7 @@ import numpy as np
 from flexforce.blocks.observer import ObserverParams, observer_initial_state
 from flexforce.blocks.plant import static_motor_angles
 from flexforce.blocks.reference import circle_output
-from flexforce.blocks.robot import inverse_kinematics
+from flexforce.blocks.robot import BATCH_LOOPS, inverse_kinematics
 from flexforce.blocks.system import KernelSystem
 
 from .errors import SimulationDiverged
@@ -282,7 +282,8 @@ def simulate_batch(diagram, scenario, params, *, horizon=None, threads=None):
     params = [dict(p) for p in params]
     if not params:
         raise ValueError("params: the batch needs at least one member")
-    compiled = compile_diagram(diagram, announce=True)
+    compiled = compile_diagram(diagram, announce=True,
+                               prefetch=list(BATCH_LOOPS.values()))
     x0 = np.array([initial_state(diagram, scenario, p,
                                  engine_outputs(compiled)) for p in params])
     batch = compiled.simulate(

@@ -920,6 +920,22 @@ def _ik_batch(robot, p, right, elbow_up):
     return out, status
 
 
+_VECTOR, _ROWS = "float64[::1]", "float64[:, ::1]"
+
+BATCH_LOOPS = {
+    "inverse_kinematics": (_ik_batch,
+                           f"({_VECTOR}, {_ROWS}, boolean, boolean)"),
+    "inverse_dynamics": (_rnea_batch, f"({_VECTOR}, {_VECTOR}, {_ROWS}, "
+                                      f"{_ROWS}, {_ROWS}, {_VECTOR}, "
+                                      f"{_ROWS})"),
+    "wrist_jacobian": (_jacobian_batch, f"({_VECTOR}, {_ROWS})"),
+}
+"""The compiled loop behind some public functions and the one numba
+signature the function calls it with (it hands the loop writable
+C-contiguous copies), so that a helper process can compile it ahead of
+use: these three make the task's initial state."""
+
+
 def _payload_array(payload, shape):
     values = np.asarray(payload, dtype=float)
     if not np.all(np.isfinite(values)) or np.any(values < 0):

@@ -33,3 +33,8 @@ def reversed_state(t, x, u, params):
 @njit(cache=True)
 def accumulated(t, x, u, params):
     return x.cumsum()
+
+
+@njit(cache=True)
+def doubled(values):
+    return 2.0 * values

@@ -19,7 +19,9 @@ TESTS = Path(__file__).parent
 # Run in a new process with its own numba cache, so that nothing is
 # compiled or cached before. The first kernel waits, before it compiles,
 # until the helper has claimed every other one, which makes the helper's
-# share deterministic: all kernels but the first.
+# share deterministic: all kernels but the first. With "prefetch" the
+# helper then compiles `doubled`, which this process calls once the
+# helper has exited.
 SCRIPT = textwrap.dedent("""
     import glob, importlib.util, json, os, sys, tempfile, time, warnings
     import numpy as np
@@ -41,20 +43,31 @@ SCRIPT = textwrap.dedent("""
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
             claims = glob.glob(os.path.join(tempfile.gettempdir(),
-                                            "flexforce-claims-*", "*"))
+                                            "flexforce-claims-*", "[0-9]"))
             if len(claims) == len(kernels) - 1:
                 break
             time.sleep(0.05)
         return compile_first(signature)
 
     kernels[0].compile = wait_for_helper
+    prefetch = [(pk.doubled, "(float64[::1],)")] \\
+        if sys.argv[2] == "prefetch" else []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        by_helpers = parallel.compile_kernels(kernels, helpers=1)
+        by_helpers = parallel.compile_kernels(kernels, helpers=1,
+                                              prefetch=prefetch)
+    running = [p for processes, _ in parallel._BACKGROUND for p in processes]
+    for process in running:
+        process.wait(timeout=120)
     x, u, p = np.array([1.0, 2.0, 4.0]), np.array([0.5, 0.25, 0.125]), \\
         np.array([3.0])
+    doubled = pk.doubled(x).tolist()
+    parallel._reap()
     print(json.dumps({
         "by_helpers": by_helpers,
+        "still_running": len(running),
+        "doubled": doubled,
+        "doubled_from_cache": sum(pk.doubled.stats.cache_hits.values()),
         "compiled": [k.signatures == [parallel.SIGNATURE] for k in kernels],
         "from_cache": [sum(k.stats.cache_hits.values()) for k in kernels],
         "agree": [bool(np.array_equal(k(0.5, x, u, p),
@@ -93,9 +106,23 @@ def run_script(tmp_path, mode):
 def test_helper_compiles_the_kernels_this_process_then_loads(tmp_path):
     report = run_script(tmp_path, "importable")
     assert report["by_helpers"] == 5
+    assert report["still_running"] == 0
+    assert report["doubled_from_cache"] == 0
     assert all(report["compiled"])
     assert report["from_cache"] == [0, 1, 1, 1, 1, 1]
     assert all(report["agree"])
+    assert report["claims_left"] == []
+    assert report["warnings"] == []
+
+
+def test_helper_compiles_the_prefetch_without_this_process_waiting(
+        tmp_path):
+    report = run_script(tmp_path, "prefetch")
+    assert report["by_helpers"] == 5
+    assert report["still_running"] == 1
+    assert report["doubled"] == [2.0, 4.0, 8.0]
+    assert report["doubled_from_cache"] == 1
+    assert all(report["compiled"]) and all(report["agree"])
     assert report["claims_left"] == []
     assert report["warnings"] == []
 
@@ -111,19 +138,20 @@ def test_a_failing_helper_leaves_its_kernel_to_this_process(tmp_path):
     assert "ModuleNotFoundError" in warning
 
 
-def test_helper_skips_claimed_and_reports_failures(tmp_path, capsys):
+def test_helper_skips_claimed_and_reports_failures(tmp_path):
     claims = str(tmp_path)
     Path(claims, "1").write_text("main")
     references = ["parallel_kernels:squared", "parallel_kernels:summed",
                   "no_such_module_here:kernel", ""]
     status = parallel.helper(claims, "2", *references)
-    assert status == 1
+    assert status == 0
     assert parallel_kernels.squared.signatures == [SIGNATURE]
     assert parallel_kernels.summed.signatures == []
-    assert sorted(os.listdir(claims)) == ["0", "1", "2"]
+    assert sorted(os.listdir(claims)) == ["0", "0.done", "1", "2", "2.done"]
     assert Path(claims, "0").read_text() == "helper"
-    assert "no_such_module_here:kernel: ModuleNotFoundError" in \
-        capsys.readouterr().err
+    assert Path(claims, "0.done").read_text() == ""
+    assert Path(claims, "2.done").read_text().startswith(
+        "no_such_module_here:kernel: ModuleNotFoundError")
 
 
 def test_without_helpers_everything_compiles_here():

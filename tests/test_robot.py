@@ -382,3 +382,19 @@ def test_bad_robot_data_raises_value_error():
     with pytest.raises(ValueError, match=r"robot\.inertia\[1\].*semidefinite"):
         dataclasses.replace(PUMA560, inertia=(
             (0,) * 6, (-1, 1, 1, 0, 0, 0)) + ((0,) * 6,) * 4)
+
+
+def test_batch_loops_are_called_with_their_declared_signature():
+    from numba.core.sigutils import normalize_signature
+    q = np.array([0.1, -0.4, 0.3])
+    frozen = np.broadcast_to(q, (2, 3))          # a read-only view
+    robot.inverse_kinematics(robot.wrist_position(q))
+    robot.inverse_kinematics([[0.5, 0.2, 0.1]], right=False)
+    robot.gravity(frozen)
+    robot.inverse_dynamics(q, (0.0, 0.0, 0.0), [1.0, 2.0, 3.0],
+                           payload=[1.0, 2.0], wrist_force=frozen)
+    robot.wrist_jacobian(frozen)
+    robot.wrist_jacobian(q.tolist())
+    for name, (loop, signature) in robot.BATCH_LOOPS.items():
+        declared = tuple(normalize_signature(signature)[0])
+        assert loop.signatures == [declared], name

@@ -25,7 +25,8 @@ DEFAULT_STATE_BOUND = 1e6
 """Default bound on the magnitude of every state (SI units)."""
 
 
-def compile_diagram(system, *, cache_dir=None, announce=True, helpers=None):
+def compile_diagram(system, *, cache_dir=None, announce=True, helpers=None,
+                    prefetch=()):
     """Compile a diagram of KernelSystem blocks for the engine.
 
     Parameters
@@ -44,6 +45,11 @@ def compile_diagram(system, *, cache_dir=None, announce=True, helpers=None):
         first use (:mod:`.parallel`); one per further CPU, at most
         :data:`~.parallel.MAX_HELPERS`, by default, and 0 to compile
         them in this process only.
+    prefetch : sequence of (dispatcher, str), optional
+        Functions, with a numba signature each, that the helpers compile
+        after the kernels while this process compiles the fused loop:
+        what the caller runs next (:func:`simulate_compiled` passes the
+        loops of the task's initial state).
 
     Returns
     -------
@@ -65,7 +71,7 @@ def compile_diagram(system, *, cache_dir=None, announce=True, helpers=None):
                                      source_digests(kernels))
     module, in_process = load_module(
         source, cache_dir or cache_directory(), announce,
-        check=lambda: (compile_kernels(kernels, helpers),
+        check=lambda: (compile_kernels(kernels, helpers, prefetch),
                        [check_block(block) for block in blocks]))
     compiled = CompiledDiagram(system, blocks, groups, loops, module, source)
     if not in_process:
@@ -137,11 +143,12 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None,
         If the run stopped; its ``result`` holds the run up to the stop.
     """
     from ..errors import SimulationDiverged
-    from ..simulate import (DIVERGENCE_BOUND, _steps_per_log, engine_outputs,
-                           initial_state, member_result)
+    from ..simulate import (BATCH_LOOPS, DIVERGENCE_BOUND, _steps_per_log,
+                            engine_outputs, initial_state, member_result)
 
     solver = scenario.solver
-    compiled = compile_diagram(diagram, announce=True)
+    compiled = compile_diagram(diagram, announce=True,
+                               prefetch=list(BATCH_LOOPS.values()))
     if initial is None:
         initial = initial_state(diagram, scenario, params,
                                 engine_outputs(compiled))

@@ -15,16 +15,19 @@ cannot load.
 
 from __future__ import annotations
 
+import atexit
 import importlib
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
+import time
 import warnings
 
 import numba
 from numba import types
+from numba.core import sigutils
 
 SIGNATURE = (types.float64, types.float64[::1], types.float64[::1],
              types.float64[::1])
@@ -97,7 +100,7 @@ def default_helpers():
     return max(0, min(_cpus() - 1, MAX_HELPERS))
 
 
-def compile_kernels(kernels, helpers=None):
+def compile_kernels(kernels, helpers=None, prefetch=()):
     """Compile `kernels` for :data:`SIGNATURE`, sharing them with helpers.
 
     Parameters
@@ -108,12 +111,19 @@ def compile_kernels(kernels, helpers=None):
         Helper processes to start; :func:`default_helpers` by default. With
         0, or when every kernel is already compiled in this process, the
         kernels compile here alone.
+    prefetch : sequence of (dispatcher, str), optional
+        Further functions (``cache=True``), each with a numba signature
+        string, that the helpers compile into numba's cache after the
+        kernels while this process goes on without waiting for them; the
+        caller that needs one later loads it from the cache if a helper
+        has finished it, and compiles it itself otherwise.
 
     Returns
     -------
     int
         The number of kernels the helpers compiled.
     """
+    _reap()
     unique = list({id(kernel): kernel for kernel in kernels}.values())
     pending = [k for k in unique if SIGNATURE not in k.overloads]
     helpers = default_helpers() if helpers is None else int(helpers)
@@ -126,99 +136,162 @@ def compile_kernels(kernels, helpers=None):
         for kernel in pending:
             kernel.compile(SIGNATURE)
         return 0
+    later = [f"{reference}|{signature}" for reference, (function, signature)
+             in zip(_references([f for f, _ in prefetch]), prefetch)
+             if reference and sigutils.normalize_signature(signature)[0]
+             not in function.overloads]
     claims = tempfile.mkdtemp(prefix="flexforce-claims-")
     processes = []
     try:
         for h in range(helpers):
             processes.append(_start_helper(
-                claims, len(pending) * (h + 1) // (helpers + 1), references))
+                claims, h, len(pending) * (h + 1) // (helpers + 1),
+                references, later))
         for index, kernel in enumerate(pending):
             if references[index] is None or _claim(claims, index, "main"):
                 kernel.compile(SIGNATURE)
         theirs = [i for i, reference in enumerate(references)
                   if reference and _owner(claims, i) != "main"]
-        _finish(processes, waiting=bool(theirs))
+        _wait(claims, theirs, processes)
         for index in theirs:
             # Loaded from numba's cache, or compiled here if a helper failed.
             pending[index].compile(SIGNATURE)
         return len(theirs)
     finally:
+        _BACKGROUND.append((processes, claims))
+        if not later:
+            _reap()
+
+
+# Helpers still at their prefetch list, with their claims directory; the
+# next compile_kernels, or the end of this process, stops them (their work
+# only fills numba's cache).
+_BACKGROUND = []
+
+
+def _reap():
+    while _BACKGROUND:
+        processes, claims = _BACKGROUND.pop()
         for process in processes:
             if process.poll() is None:
                 process.kill()
-                process.communicate()
+            process.wait()
         shutil.rmtree(claims, ignore_errors=True)
 
 
-def _start_helper(claims, start, references):
+atexit.register(_reap)
+
+
+def _start_helper(claims, number, start, references, later):
     path = [os.path.abspath(p) if p else os.getcwd() for p in sys.path]
     environment = dict(os.environ, PYTHONPATH=os.pathsep.join(path),
                        NUMBA_OPT=str(int(numba.config.OPT)))
     if numba.config.CACHE_DIR:
         environment["NUMBA_CACHE_DIR"] = numba.config.CACHE_DIR
-    return subprocess.Popen(
-        [sys.executable, "-c", _HELPER_COMMAND, claims, str(start),
-         *[reference or "" for reference in references]],
-        env=environment, stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    with open(os.path.join(claims, f"helper-{number}.log"), "w") as log:
+        return subprocess.Popen(
+            [sys.executable, "-c", _HELPER_COMMAND, claims, str(start),
+             *[reference or "" for reference in references], _THEN, *later],
+            env=environment, stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL, stderr=log)
 
 
-def _finish(processes, waiting):
-    """Wait for helpers that claimed kernels; stop the others."""
-    for process in processes:
-        if not waiting:
-            process.kill()
-        try:
-            _, errors = process.communicate(timeout=HELPER_TIMEOUT)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            _, errors = process.communicate()
-            errors = (errors or "") + (f"\nstopped after {HELPER_TIMEOUT:g} "
-                                       f"s without finishing")
-        if waiting and process.returncode:
-            warnings.warn(
-                f"flexforce engine: a helper process compiling kernels "
-                f"failed (exit status {process.returncode}); this process "
-                f"compiles its share instead:\n{errors.strip()}",
-                RuntimeWarning, stacklevel=3)
+def _wait(claims, theirs, processes):
+    """Wait until the helpers have finished the kernels they claimed.
 
+    A helper writes ``INDEX.done`` after each kernel, holding the error if
+    it failed; a helper that exits, or overruns :data:`HELPER_TIMEOUT`,
+    leaves the rest to this process. Failures are warned about.
+    """
+    deadline = time.monotonic() + HELPER_TIMEOUT
+    done = [os.path.join(claims, f"{i}.done") for i in theirs]
+    while not all(os.path.exists(path) for path in done):
+        if all(process.poll() is not None for process in processes):
+            break
+        if time.monotonic() > deadline:
+            for process in processes:
+                process.kill()
+            break
+        time.sleep(0.01)
+    errors = []
+    for path in done:
+        if os.path.exists(path):
+            with open(path) as file:
+                errors.append(file.read().strip())
+    for number, process in enumerate(processes):
+        if process.poll() not in (None, 0):
+            with open(os.path.join(claims, f"helper-{number}.log")) as log:
+                errors.append(f"helper {number} stopped with exit status "
+                              f"{process.returncode}: {log.read().strip()}")
+    errors = [error for error in errors if error]
+    if errors:
+        warnings.warn(
+            "flexforce engine: a helper process could not compile kernels; "
+            "this process compiles them instead:\n" + "\n".join(errors),
+            RuntimeWarning, stacklevel=3)
+
+
+_THEN = "--then"
 
 _HELPER_COMMAND = ("import sys; from flexforce.analysis.engine.parallel "
                    "import helper; sys.exit(helper(*sys.argv[1:]))")
 
 
-def helper(claims, start, *references):
-    """A helper process's work: compile the unclaimed kernels.
+def _resolve(reference):
+    module, _, name = reference.partition(":")
+    function = importlib.import_module(module)
+    for part in name.split("."):
+        function = getattr(function, part)
+    return function
+
+
+def helper(claims, start, *arguments):
+    """A helper process's work: the unclaimed kernels, then the prefetch.
 
     Parameters
     ----------
     claims : str
         The directory of claim files.
     start : str or int
-        Index in `references` to begin at; the helper wraps around.
-    *references : str
-        ``module:qualname`` of every kernel, ``""`` for one to leave.
+        Index of the kernel to begin at; the helper wraps around.
+    *arguments : str
+        ``module:qualname`` of every kernel (``""`` for one to leave),
+        then ``--then`` and ``module:qualname|signature`` of each function
+        to compile afterwards.
 
     Returns
     -------
     int
-        The exit status: 1 if a kernel failed to import or compile.
+        The exit status: 0, as failures are written to the ``.done`` files
+        of their kernels (and a failed prefetch is left to the caller).
     """
+    arguments = list(arguments)
+    split = arguments.index(_THEN) if _THEN in arguments else len(arguments)
+    references, later = arguments[:split], arguments[split + 1:]
     start = int(start)
-    failed = False
     count = len(references)
     for offset in range(count):
         index = (start + offset) % count
         if not references[index] or not _claim(claims, index, "helper"):
             continue
-        module, _, name = references[index].partition(":")
+        error = ""
         try:
-            kernel = importlib.import_module(module)
-            for part in name.split("."):
-                kernel = getattr(kernel, part)
-            kernel.compile(SIGNATURE)
-        except Exception as error:  # reported by the main process
-            print(f"{references[index]}: {type(error).__name__}: {error}",
-                  file=sys.stderr)
-            failed = True
-    return 1 if failed else 0
+            _resolve(references[index]).compile(SIGNATURE)
+        except Exception as failure:
+            error = f"{references[index]}: {type(failure).__name__}: {failure}"
+        partial = os.path.join(claims, f"{index}.partial")
+        with open(partial, "w") as file:
+            file.write(error)
+        os.replace(partial, os.path.join(claims, f"{index}.done"))
+    for number, item in enumerate(later):
+        if not _claim(claims, f"then-{number}", "helper"):
+            continue
+        reference, _, signature = item.partition("|")
+        try:
+            # As a tuple of types: numba's cache keys on what compile()
+            # gets, and a call from Python asks for the tuple.
+            _resolve(reference).compile(
+                tuple(sigutils.normalize_signature(signature)[0]))
+        except Exception:
+            pass    # the caller compiles it when it needs it
+    return 0
