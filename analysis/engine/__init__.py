@@ -61,7 +61,8 @@ Compilation takes tens of seconds the first time: numba compiles every
 kernel (when its own cache is empty), then LLVM optimises them once more
 inside the fused loop; a cached diagram loads in well under a second.
 Helper processes, one per further CPU, compile some of the kernels
-meanwhile (:mod:`.parallel`). The
+meanwhile, then, while the fused loop compiles, the functions the caller
+runs next, such as a task's initial state (:mod:`.parallel`). The
 ``flexforce`` command compiles at LLVM level 1 (``NUMBA_OPT=1`` unless
 set), which on the paper's diagram shortened a first, uncached
 compilation by about a tenth (31.5 s to 28.3 s) and left the run's speed
