@@ -142,9 +142,11 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None,
     SimulationDiverged
         If the run stopped; its ``result`` holds the run up to the stop.
     """
+    from flexforce.blocks.robot import BATCH_LOOPS
+
     from ..errors import SimulationDiverged
-    from ..simulate import (BATCH_LOOPS, DIVERGENCE_BOUND, _steps_per_log,
-                            engine_outputs, initial_state, member_result)
+    from ..simulate import (DIVERGENCE_BOUND, _steps_per_log, engine_outputs,
+                            initial_state, member_result)
 
     solver = scenario.solver
     compiled = compile_diagram(diagram, announce=True,

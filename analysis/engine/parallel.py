@@ -8,9 +8,13 @@ this process and its helpers take the kernels one at a time from a shared
 list, each claiming a kernel by creating a file named after its index
 (``O_EXCL``, so that exactly one process compiles it), this process from
 the front and each helper from its own place in the list; this process
-then loads the helpers' kernels from numba's cache. A helper that fails
-only leaves its kernels to this process, which compiles whatever it
-cannot load.
+then loads the helpers' kernels from numba's cache, waiting only until
+each of them has written ``INDEX.done``. A helper that fails only leaves
+its kernels to this process, which compiles whatever it cannot load.
+
+The helpers then go on to a prefetch list, functions the caller runs
+after the compilation (a task's initial state), while this process
+compiles the fused loop; without one, they stop with the kernels.
 """
 
 from __future__ import annotations
