@@ -32,13 +32,14 @@ On one diagram it measures, from one run:
 Comparisons are made over the same window because the cost per simulated
 second changes along the task.
 
-``--case paper`` is the paper's diagram (``flexforce.diagrams``
-``paper_diagram()``, else ``hybrid_force_position()`` with the analysis
-package's initial state); when the diagram package is missing it falls
-back to the test diagram of ``tests/test_engine.py`` (a joint PID pressing
-the arm against the wall), which ``--case test`` selects directly. Wall
-times are taken as they come: other load on the machine inflates them,
-so the load average is printed with them.
+``--case paper`` is the paper's diagram (``hybrid_force_position`` of
+the default scenario), started as ``simulate`` starts it: compiled first,
+then its initial state evaluated through the engine, so that the
+uncached compilation is timed along the path that users take;
+``--case test`` is the diagram of ``tests/test_engine.py`` (a joint PID
+pressing the arm against the wall). Wall times are taken as they come:
+other load on the machine inflates them, so the load average is printed
+with them.
 """
 
 from __future__ import annotations
@@ -73,6 +74,7 @@ class Case:
     x0: np.ndarray
     vary: callable          # member index, batch size -> flat params dict
     task_horizon: float     # the length of the task, s
+    compiled: object = None  # its CompiledDiagram, if the start needed one
 
 
 def test_case():
@@ -87,42 +89,28 @@ def test_case():
 
 
 def paper_case():
-    """The paper's diagram and task start, or None if not available."""
-    try:
-        import flexforce.diagrams as diagrams
-    except ImportError:
-        return None
-    factory = getattr(diagrams, "paper_diagram", None)
-    if factory is not None:
-        made = factory()
-        diagram, x0 = made if isinstance(made, tuple) else (made, None)
-    else:
-        try:
-            from flexforce.analysis.simulate import initial_state
-            from flexforce.diagrams.hybrid import hybrid_force_position
-            from flexforce.diagrams.scenario import default_scenario
-        except ImportError:
-            return None
-        scenario = default_scenario()
-        diagram = hybrid_force_position(scenario)
-        x0 = initial_state(diagram, scenario)
-    if x0 is None:
-        from flexforce.analysis.simulate import initial_state
-        from flexforce.diagrams.scenario import default_scenario
-        x0 = initial_state(diagram, default_scenario())
-    return Case("paper (hybrid force/position, 6-s task)", diagram,
-                np.asarray(x0, dtype=float),
+    """The paper's diagram, started as `simulate` starts it.
+
+    The diagram is compiled first (helper processes compile kernels and
+    then the initial state's loops), and the initial state is evaluated
+    through the compiled engine.
+    """
+    from flexforce.analysis.simulate import engine_outputs, initial_state
+    from flexforce.blocks.robot import BATCH_LOOPS
+    from flexforce.diagrams.hybrid import hybrid_force_position
+    from flexforce.diagrams.scenario import default_scenario
+    scenario = default_scenario()
+    diagram = hybrid_force_position(scenario)
+    compiled = compile_diagram(diagram, announce=False,
+                               prefetch=list(BATCH_LOOPS.values()))
+    x0 = initial_state(diagram, scenario, outputs=engine_outputs(compiled))
+    return Case("paper (hybrid force/position, 6-s task)", diagram, x0,
                 lambda m, n: {"stc_alpha": 540.0 + 120.0 * m / max(n - 1, 1)},
-                task_horizon=6.0)
+                task_horizon=6.0, compiled=compiled)
 
 
 def load_case(name):
-    if name == "paper":
-        case = paper_case()
-        if case is not None:
-            return case
-        print("(the paper diagram is not available; using the test diagram)")
-    return test_case()
+    return paper_case() if name == "paper" else test_case()
 
 
 # --------------------------------------------------------------------------
@@ -214,9 +202,9 @@ def rhs_time_python_control(diagram, x0, repeats=200):
 
 
 def child_compile(case_name):
-    """In a fresh process: build, compile, report; timed by the parent."""
+    """In a fresh process: build, compile, start; timed by the parent."""
     case = load_case(case_name)
-    compiled = compile_diagram(case.diagram, announce=False)
+    compiled = case.compiled or compile_diagram(case.diagram, announce=False)
     print(json.dumps(dict(compile_time=compiled.compile_time,
                           from_cache=compiled.from_cache)))
 
@@ -294,6 +282,9 @@ def main():
         env = fresh_caches(fresh)
         uncached = compile_in_subprocess(args.case, env)
         cached = compile_in_subprocess(args.case, env)
+        if args.case != "paper":
+            # `flexforce run` runs the paper's task: fill the caches first.
+            run_launch(env, Path(fresh) / "run")
         launches = [run_launch(env, Path(fresh) / "run") for _ in range(3)]
     first_launches = {"default": [], "0": []}
     for launch in range(args.first_launches):
@@ -306,7 +297,7 @@ def main():
                 if helpers != "default":
                     env["FLEXFORCE_COMPILE_HELPERS"] = helpers
                 times.append(run_launch(env, Path(fresh) / "run"))
-    compiled = compile_diagram(case.diagram)
+    compiled = case.compiled or compile_diagram(case.diagram)
 
     simulate = compiled.simulate
     # Each comparison is over the same window of the task: the cost per
@@ -392,13 +383,15 @@ def main():
     print("  `flexforce run`, launch to the simulation's start, with empty "
           "caches (every kernel compiling; target < 30 s):")
     with_helpers, alone = first_launches["default"], first_launches["0"]
-    print(f"    with helper processes ({default_helpers()}): "
-          f"{', '.join(f'{t:.1f}' for t in with_helpers)} s")
-    print(f"    without (FLEXFORCE_COMPILE_HELPERS=0): "
-          f"{', '.join(f'{t:.1f}' for t in alone)} s")
     if with_helpers:
+        print(f"    with helper processes ({default_helpers()}): "
+              f"{', '.join(f'{t:.1f}' for t in with_helpers)} s")
+        print(f"    without (FLEXFORCE_COMPILE_HELPERS=0): "
+              f"{', '.join(f'{t:.1f}' for t in alone)} s")
         print(f"    with / without: "
               f"{np.mean(with_helpers) / np.mean(alone):.2f} (means)")
+    else:
+        print("    not measured (--first-launches 0)")
     print(f"  the same, cached: {', '.join(f'{t:.2f}' for t in launches)} s "
           f"(target < 3 s)")
 
