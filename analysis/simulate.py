@@ -24,8 +24,8 @@ from flexforce.blocks.system import KernelSystem
 from .errors import SimulationDiverged
 from .results import SimulationResult, group_signals
 
-__all__ = ["initial_state", "simulate", "simulate_batch", "member_result",
-           "time_grid", "DIVERGENCE_BOUND"]
+__all__ = ["initial_state", "compile_for_task", "simulate", "simulate_batch",
+           "member_result", "time_grid", "DIVERGENCE_BOUND"]
 
 DIVERGENCE_BOUND = 1e6
 """A state beyond this magnitude means the run has diverged."""
@@ -104,6 +104,18 @@ def initial_state(diagram, scenario, params=None, outputs=None):
         labels = diagram.output_labels
         x0[sign] = [values[labels.index(f"S[{i}]")] for i in range(3)]
     return x0
+
+
+def compile_for_task(diagram, *, announce=True):
+    """The diagram compiled for a run of its task.
+
+    :func:`~flexforce.analysis.engine.compile_diagram`, whose helper
+    processes compile, after the kernels, the robot loops that
+    :func:`initial_state` runs next (``blocks.robot.BATCH_LOOPS``).
+    """
+    from .engine import compile_diagram
+    return compile_diagram(diagram, announce=announce,
+                           prefetch=list(BATCH_LOOPS.values()))
 
 
 def engine_outputs(compiled):
@@ -276,14 +288,12 @@ def simulate_batch(diagram, scenario, params, *, horizon=None, threads=None):
         ``"diverged"`` (with ``meta["reason"]``), ``meta["wall_time_s"]``
         is the member's share of the batch's wall time.
     """
-    from .engine import compile_diagram
     solver = scenario.solver
     horizon = scenario.task.horizon if horizon is None else float(horizon)
     params = [dict(p) for p in params]
     if not params:
         raise ValueError("params: the batch needs at least one member")
-    compiled = compile_diagram(diagram, announce=True,
-                               prefetch=list(BATCH_LOOPS.values()))
+    compiled = compile_for_task(diagram)
     x0 = np.array([initial_state(diagram, scenario, p,
                                  engine_outputs(compiled)) for p in params])
     batch = compiled.simulate(

@@ -95,14 +95,13 @@ def paper_case():
     then the initial state's loops), and the initial state is evaluated
     through the compiled engine.
     """
-    from flexforce.analysis.simulate import engine_outputs, initial_state
-    from flexforce.blocks.robot import BATCH_LOOPS
+    from flexforce.analysis.simulate import (compile_for_task,
+                                             engine_outputs, initial_state)
     from flexforce.diagrams.hybrid import hybrid_force_position
     from flexforce.diagrams.scenario import default_scenario
     scenario = default_scenario()
     diagram = hybrid_force_position(scenario)
-    compiled = compile_diagram(diagram, announce=False,
-                               prefetch=list(BATCH_LOOPS.values()))
+    compiled = compile_for_task(diagram, announce=False)
     x0 = initial_state(diagram, scenario, outputs=engine_outputs(compiled))
     return Case("paper (hybrid force/position, 6-s task)", diagram, x0,
                 lambda m, n: {"stc_alpha": 540.0 + 120.0 * m / max(n - 1, 1)},

@@ -142,15 +142,13 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None,
     SimulationDiverged
         If the run stopped; its ``result`` holds the run up to the stop.
     """
-    from flexforce.blocks.robot import BATCH_LOOPS
-
     from ..errors import SimulationDiverged
-    from ..simulate import (DIVERGENCE_BOUND, _steps_per_log, engine_outputs,
-                            initial_state, member_result)
+    from ..simulate import (DIVERGENCE_BOUND, _steps_per_log,
+                            compile_for_task, engine_outputs, initial_state,
+                            member_result)
 
     solver = scenario.solver
-    compiled = compile_diagram(diagram, announce=True,
-                               prefetch=list(BATCH_LOOPS.values()))
+    compiled = compile_for_task(diagram)
     if initial is None:
         initial = initial_state(diagram, scenario, params,
                                 engine_outputs(compiled))
