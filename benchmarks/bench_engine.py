@@ -14,7 +14,8 @@ On one diagram it measures, from one run:
   its right-hand-side count and its largest difference in q from the
   engine, against one engine run (RK4, dt = 1e-4) over the same window;
 * over the first ``--batch-horizon`` seconds, a batch of ``--batch``
-  members with different parameters, per member, against one run;
+  members with different parameters, per member, on one thread and on
+  all cores, against eight of its members run alone (the mean);
 * the whole run of ``--horizon`` seconds (the task's length by default),
   and the engine's cost per evaluation against the sum of the blocks' own
   kernel times along it (what a hand-fused right-hand side would cost);
@@ -56,7 +57,7 @@ from pathlib import Path
 
 import control as ct
 import numpy as np
-from numba import njit
+from numba import config as numba_config, njit
 
 from flexforce.analysis.engine import compile_diagram
 from flexforce.analysis.engine.parallel import default_helpers
@@ -332,20 +333,36 @@ def main():
           f"{rates[best][0] / engine[0]:.0f}x wall   (target >= 50x)")
 
     members = [case.vary(m, args.batch) for m in range(args.batch)]
-    _, one_wall, one_cpu = timed(simulate, args.batch_horizon, x0=case.x0,
-                                 params=members[0], log_every=10,
-                                 log_states=False)
+    options = dict(x0=case.x0, log_every=10, log_states=False)
+    # The baseline is the batch's own members run alone, spread over its
+    # parameter range (a member's cost depends on its parameters), half of
+    # them before the batches and half after (the machine's speed drifts).
+    alone = members[::max(args.batch // 8, 1)]
+    single_runs = [timed(simulate, args.batch_horizon, params=p, **options)
+                   for p in alone[::2]]
+    _, serial_wall, serial_cpu = timed(
+        simulate, args.batch_horizon, params=members, threads=1, **options)
     batch, batch_wall, batch_cpu = timed(
-        simulate, args.batch_horizon, x0=case.x0, params=members,
-        log_every=10, log_states=False)
+        simulate, args.batch_horizon, params=members, **options)
+    single_runs += [timed(simulate, args.batch_horizon, params=p, **options)
+                    for p in alone[1::2]]
+    one_wall = np.mean([wall for _, wall, _ in single_runs])
+    one_cpu = np.mean([cpu for _, _, cpu in single_runs])
     stopped = sum(s != "finished" for s in batch.status)
+    threads = min(args.batch, numba_config.NUMBA_NUM_THREADS)
     print(f"\nfirst {args.batch_horizon:g} s, batch of {args.batch} "
-          f"(varied parameters) against one run")
-    print(f"  one run:          {one_wall:8.3f} s wall {one_cpu:8.3f} s CPU")
-    print(f"  batch, per member:{batch_wall / args.batch:8.3f} s wall "
+          f"(varied parameters) against its members run alone")
+    print(f"  one run (mean of {len(alone)} members):  {one_wall:8.3f} s "
+          f"wall {one_cpu:8.3f} s CPU")
+    print(f"  batch on 1 thread, per member: {serial_wall / args.batch:8.3f} "
+          f"s wall {serial_cpu / args.batch:8.3f} s CPU   (/ one run: "
+          f"{serial_wall / args.batch / one_wall:.2f} wall)")
+    print(f"  batch on {threads} threads, per member:"
+          f"{batch_wall / args.batch:8.3f} s wall "
           f"{batch_cpu / args.batch:8.3f} s CPU   ({stopped} stopped)")
     print(f"  per member / one run: {batch_wall / args.batch / one_wall:.2f} "
-          f"wall, {batch_cpu / args.batch / one_cpu:.2f} CPU   (target <= "
+          f"wall, {batch_cpu / args.batch / one_cpu:.2f} CPU; threads' "
+          f"speed-up {serial_wall / batch_wall:.2f}   (target <= "
           f"0.25; {os.cpu_count()} cores shared with the load)")
 
     single, single_wall, single_cpu = timed(simulate, horizon, x0=case.x0,
