@@ -12,6 +12,7 @@ import numpy as np
 __all__ = ["SimulationResult", "group_signals"]
 
 _INDEXED = re.compile(r"^(?P<name>.+)\[(?P<index>\d+)\]$")
+_CSV_BLOCK = 4096       # rows formatted at once
 
 
 def group_signals(labels, values):
@@ -90,6 +91,9 @@ class SimulationResult:
     def save(self, directory, metrics=None, stride=1):
         """Write ``signals.csv``, ``signals.npz`` and ``metrics.json``.
 
+        ``signals.npz`` holds every signal as computed; ``signals.csv``
+        one column per signal element, to ten significant digits.
+
         Parameters
         ----------
         directory : path
@@ -101,12 +105,19 @@ class SimulationResult:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         labels, matrix = self.columns()
-        np.savez_compressed(directory / "signals.npz", t=self.time,
-                            **self.signals)
+        # Uncompressed: zlib takes 2 s on the paper's task and saves a
+        # quarter of the 41 MB.
+        np.savez(directory / "signals.npz", t=self.time, **self.signals)
+        rows = matrix[::stride]
+        line = ",".join(["%.10g"] * len(labels)) + "\n"
         with open(directory / "signals.csv", "w", newline="") as handle:
-            writer = csv.writer(handle)
-            writer.writerow(labels)
-            writer.writerows(np.round(matrix[::stride], 10).tolist())
+            csv.writer(handle, lineterminator="\n").writerow(labels)
+            # One %-format per block of rows takes half the time of
+            # csv.writer's float repr of every value.
+            for start in range(0, rows.shape[0], _CSV_BLOCK):
+                block = rows[start:start + _CSV_BLOCK]
+                handle.write((line * block.shape[0])
+                             % tuple(block.ravel().tolist()))
         if metrics is not None:
             with open(directory / "metrics.json", "w") as handle:
                 json.dump(metrics, handle, indent=2)

@@ -167,7 +167,12 @@ def test_run_writes_signals_metrics_figures_and_report(tmp_path):
     header = (tmp_path / "signals.csv").read_text().splitlines()[0]
     assert header.startswith("t,") and "theta_d[2]" in header
     saved = np.load(tmp_path / "signals.npz")
-    assert np.allclose(saved["F"], result.signals["F"])
+    assert np.array_equal(saved["F"], result.signals["F"])
+    # Read back by numpy's own parser: every sample, ten digits.
+    labels, matrix = result.columns()
+    table = np.loadtxt(tmp_path / "signals.csv", delimiter=",", skiprows=1)
+    assert header.split(",") == labels
+    np.testing.assert_allclose(table, matrix, rtol=1e-9, atol=0)
     assert scenario_metrics(result, SCENARIO)["flex_max_rad"] == \
         metrics["flex_max_rad"]
 
