@@ -695,6 +695,38 @@ def test_compilation_is_cached_between_processes(linear):
     assert float(value) == here.outputs[0, -1, 0]
 
 
+def test_cached_loop_loads_its_kernels_first(linear):
+    """A process that loads the loop from the cache has loaded every
+    block's own kernels before it, so that python-control can still call
+    them: numba shares environments by name, and the loop's cache carries
+    its compiling process's copies of the kernels' ones."""
+    diagram, _ = linear
+    reference = ct.input_output_response(diagram, [0.0, 0.01], 0.0,
+                                         X0=[1.0, 0.0])
+    script = textwrap.dedent(f"""
+        import sys
+        import control as ct
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        from test_engine import linear_diagram
+        from flexforce.analysis.engine import compile_diagram
+        from flexforce.analysis.engine.parallel import SIGNATURE
+        diagram = linear_diagram()
+        compiled = compile_diagram(diagram, announce=False)
+        kernels = [k for b in diagram.syslist for k in
+                   [b.output_kernel] + [b.update_kernel] * (b.nstates > 0)]
+        loaded = all(SIGNATURE in k.overloads for k in kernels)
+        response = ct.input_output_response(diagram, [0.0, 0.01], 0.0,
+                                            X0=[1.0, 0.0])
+        print(compiled.from_cache, loaded,
+              repr(float(response.outputs[0, -1])))
+    """)
+    cached, loaded, value = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True,
+        check=True).stdout.split()
+    assert (cached, loaded) == ("True", "True")
+    assert float(value) == reference.outputs[0, -1]
+
+
 def test_simulate_compiled_returns_the_analysis_result(pid_wall):
     """The adapter behind analysis.simulate.simulate(engine="compiled")."""
     from types import SimpleNamespace

@@ -14,7 +14,7 @@ import numpy as np
 from .codegen import REPORT_SIZE, cache_directory, generate_source, load_module
 from .graph import (blocks_of, check_block, csr, evaluation_order,
                     source_digests)
-from .parallel import compile_kernels
+from .parallel import SIGNATURE, compile_kernels
 from .results import SimulationResult
 from .stability import StabilityReport, rk4_factor, rk4_step_limit
 
@@ -75,6 +75,14 @@ def compile_diagram(system, *, cache_dir=None, announce=True, helpers=None,
                        [check_block(block) for block in blocks]))
     compiled = CompiledDiagram(system, blocks, groups, loops, module, source)
     if not in_process:
+        # The kernels' own machine code first, then the loop's: the loop's
+        # cache carries the kernels' environments as the process that
+        # compiled it had them, numba shares environments by name, and a
+        # kernel loaded after the loop boxes its results through that copy,
+        # whose constants can differ from its own (python-control's call
+        # then fails: "'descr' is NULL").
+        for kernel in kernels:
+            kernel.compile(SIGNATURE)
         compiled._warm_up()
     compiled.compile_time = time.perf_counter() - start
     stats = module.simulate_member.stats
