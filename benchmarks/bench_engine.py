@@ -336,16 +336,21 @@ def main():
     options = dict(x0=case.x0, log_every=10, log_states=False)
     # The baseline is the batch's own members run alone, spread over its
     # parameter range (a member's cost depends on its parameters), half of
-    # them before the batches and half after (the machine's speed drifts).
+    # them before the batches and half after (the machine's speed drifts),
+    # each half after an untimed run, as the batch's members run warm.
     alone = members[::max(args.batch // 8, 1)]
-    single_runs = [timed(simulate, args.batch_horizon, params=p, **options)
-                   for p in alone[::2]]
+
+    def run_alone(group):
+        simulate(args.batch_horizon, params=group[0], **options)
+        return [timed(simulate, args.batch_horizon, params=p, **options)
+                for p in group]
+
+    single_runs = run_alone(alone[::2])
     _, serial_wall, serial_cpu = timed(
         simulate, args.batch_horizon, params=members, threads=1, **options)
     batch, batch_wall, batch_cpu = timed(
         simulate, args.batch_horizon, params=members, **options)
-    single_runs += [timed(simulate, args.batch_horizon, params=p, **options)
-                    for p in alone[1::2]]
+    single_runs += run_alone(alone[1::2])
     one_wall = np.mean([wall for _, wall, _ in single_runs])
     one_cpu = np.mean([cpu for _, _, cpu in single_runs])
     stopped = sum(s != "finished" for s in batch.status)
