@@ -173,6 +173,12 @@ def test_run_writes_signals_metrics_figures_and_report(tmp_path):
     table = np.loadtxt(tmp_path / "signals.csv", delimiter=",", skiprows=1)
     assert header.split(",") == labels
     np.testing.assert_allclose(table, matrix, rtol=1e-9, atol=0)
+    result.save(tmp_path / "thin", stride=7)
+    thin = np.loadtxt(tmp_path / "thin" / "signals.csv", delimiter=",",
+                      skiprows=1)
+    np.testing.assert_allclose(thin, matrix[::7], rtol=1e-9, atol=0)
+    assert np.array_equal(np.load(tmp_path / "thin" / "signals.npz")["t"],
+                          result.time)
     assert scenario_metrics(result, SCENARIO)["flex_max_rad"] == \
         metrics["flex_max_rad"]
 
