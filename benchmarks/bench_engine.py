@@ -338,26 +338,27 @@ def main():
     # parameter range (a member's cost depends on its parameters), half of
     # them before the batches and half after (the machine's speed drifts),
     # each half after an untimed run, as the batch's members run warm.
-    alone = members[::max(args.batch // 8, 1)]
+    baseline = members[::max(args.batch // 8, 1)]
+    threads = numba_config.NUMBA_NUM_THREADS
 
     def run_alone(group):
         simulate(args.batch_horizon, params=group[0], **options)
         return [timed(simulate, args.batch_horizon, params=p, **options)
                 for p in group]
 
-    single_runs = run_alone(alone[::2])
+    single_runs = run_alone(baseline[::2])
     _, serial_wall, serial_cpu = timed(
         simulate, args.batch_horizon, params=members, threads=1, **options)
     batch, batch_wall, batch_cpu = timed(
-        simulate, args.batch_horizon, params=members, **options)
-    single_runs += run_alone(alone[1::2])
+        simulate, args.batch_horizon, params=members, threads=threads,
+        **options)
+    single_runs += run_alone(baseline[1::2])
     one_wall = np.mean([wall for _, wall, _ in single_runs])
     one_cpu = np.mean([cpu for _, _, cpu in single_runs])
     stopped = sum(s != "finished" for s in batch.status)
-    threads = min(args.batch, numba_config.NUMBA_NUM_THREADS)
     print(f"\nfirst {args.batch_horizon:g} s, batch of {args.batch} "
           f"(varied parameters) against its members run alone")
-    print(f"  one run (mean of {len(alone)} members):  {one_wall:8.3f} s "
+    print(f"  one run (mean of {len(baseline)} members):  {one_wall:8.3f} s "
           f"wall {one_cpu:8.3f} s CPU")
     print(f"  batch on 1 thread, per member: {serial_wall / args.batch:8.3f} "
           f"s wall {serial_cpu / args.batch:8.3f} s CPU   (/ one run: "
