@@ -611,6 +611,59 @@ def test_sampling_at_dt_converges_to_continuous_at_first_order(pid_wall):
     assert 1.6 < differences[0] / differences[1] < 2.5
 
 
+def test_euler_matches_a_textbook_euler_of_python_control(pid_wall):
+    """Forward Euler on python-control's own right-hand side of the diagram."""
+    diagram, compiled, x0 = pid_wall
+    disturbance = np.array([5.0, -3.0, 2.0])
+    dt, steps = 1e-4, 100
+    result = compiled.simulate(steps * dt, dt=dt, x0=x0, inputs=disturbance,
+                               method="euler")
+    assert result.method == "euler"
+    assert result.rhs_evaluations[0] == steps + 1
+    x = x0.copy()
+    states, outputs = [], []
+    for step in range(steps + 1):
+        t = step * dt
+        states.append(x)
+        outputs.append(diagram.output(t, x, disturbance))
+        x = x + dt * diagram.dynamics(t, x, disturbance)
+    states, outputs = np.array(states), np.array(outputs)
+    assert np.ptp(states[:, 0:3], axis=0).max() > 1e-7   # the arm moves
+    np.testing.assert_allclose(result.states[0], states, rtol=1e-9,
+                               atol=1e-12)
+    np.testing.assert_allclose(result.outputs[0], outputs, rtol=1e-9,
+                               atol=1e-9)
+    rk4 = compiled.simulate(steps * dt, dt=dt, x0=x0, inputs=disturbance)
+    assert rk4.method == "rk4"
+    assert np.abs(rk4.states[0] - result.states[0]).max() > 1e-9
+
+
+def test_sampling_at_dt_equals_continuous_with_euler(pid_wall):
+    """With one evaluation per step, T_s = dt is the continuous scheme."""
+    _, compiled, x0 = pid_wall
+    x0 = x0.copy()
+    x0[compiled.state_labels.index("pid_z[0]")] = 1e-4
+    dt = 1e-4
+    continuous = compiled.simulate(0.02, dt=dt, x0=x0, method="euler")
+    sampled = compiled.simulate(0.02, dt=dt, x0=x0, method="euler",
+                                sample_periods={"pid": dt})
+    assert sampled.sample_periods == {"pid": dt}
+    assert continuous.finished.all() and sampled.finished.all()
+    np.testing.assert_array_equal(sampled.outputs, continuous.outputs)
+    np.testing.assert_array_equal(sampled.states, continuous.states)
+    # A longer period holds the torque and changes the result.
+    held = compiled.simulate(0.02, dt=dt, x0=x0, method="euler",
+                             sample_periods={"pid": 2 * dt})
+    assert np.abs(held.outputs - continuous.outputs).max() > 1e-9
+
+
+def test_unknown_method_is_an_error(linear):
+    _, compiled = linear
+    with pytest.raises(ValueError, match="method: 'rk45' is not one of "
+                                         "'rk4', 'euler'"):
+        compiled.simulate(0.01, dt=1e-3, method="rk45")
+
+
 def test_sample_period_attribute_is_the_default(pid_wall):
     diagram, compiled, x0 = pid_wall
     pid = diagram.syslist[2]

@@ -26,10 +26,10 @@ objects, and turns it into one compiled loop:
   ``cache=True`` keeps the machine code between processes.
   :attr:`CompiledDiagram.compile_time` reports the one-off cost.
 * **Integration.** Fixed-step classical Runge-Kutta (RK4), ``dt = 1e-4`` s
-  by default, with the diagram's outputs and states logged every
-  ``log_every`` steps into preallocated arrays.
-  :meth:`CompiledDiagram.rk4_stability` linearises the diagram and gives
-  the largest stable step.
+  by default, or forward Euler (``method="euler"``), with the diagram's
+  outputs and states logged every ``log_every`` steps into preallocated
+  arrays. :meth:`CompiledDiagram.rk4_stability` linearises the diagram
+  and gives RK4's largest stable step.
 * **Multirate.** A block can be sampled with a period ``T_s`` that is a
   whole number of steps: at the sample instants ``t_k`` its output is
   computed from its inputs at ``t_k`` (no computation delay) and held
@@ -50,12 +50,14 @@ objects, and turns it into one compiled loop:
 
 How a sampled block relates to the continuous run: with ``T_s = dt`` the
 sampled block is evaluated once per step, at the step's start, and its
-state takes an Euler step, while in continuous mode RK4 evaluates it at
-its four stages. The two schemes therefore differ by O(dt) (the hold
-delays the block's output by dt/2 on average); they are not equal, and the
-tests check that first-order convergence rather than an identity. The
-multirate scheme itself is checked exactly against an independent
-implementation built from python-control's own interconnection.
+state takes an Euler step. With forward Euler that is exactly what the
+continuous run does, and the two results are equal (the tests check it
+bit for bit). With RK4 the continuous run evaluates the block at its
+four stages, while the held output stays at the step's start value: the
+two differ by O(dt) (the hold delays the output by dt/2 on average), and
+the tests check that first-order convergence. The multirate scheme
+itself is checked exactly against an independent implementation built
+from python-control's own interconnection.
 
 Compilation takes tens of seconds the first time: numba compiles every
 kernel (when its own cache is empty), then LLVM optimises them once more

@@ -1,6 +1,7 @@
 """The generated fused loop of a diagram, and where it is cached.
 
-The Python source of one RK4 loop per diagram, calling the blocks' own
+The Python source of one fixed-step loop per diagram (RK4 or forward
+Euler, chosen per run), calling the blocks' own
 compiled kernels in the order of :mod:`.graph`, is written under a name
 derived from a hash of its text into :func:`cache_directory`, so that
 numba's ``cache=True`` keeps its machine code between processes.
@@ -74,13 +75,14 @@ def combine(signals, indptr, index, gain, out):
 _MEMBER = """
 
 @njit(cache=True, nogil=True)
-def simulate_member(t0, dt, nsteps, x0, params, const, indptr, index, gain,
-                    sample_every, sample_period, out_start, out_stop,
+def simulate_member(t0, dt, nsteps, rk4, x0, params, const, indptr, index,
+                    gain, sample_every, sample_period, out_start, out_stop,
                     state_start, state_stop, log_every, log_indptr,
                     log_index, log_gain, log_states, state_bound,
                     bound_indptr, bound_index, bound_gain, bound_value,
                     log_y, log_x, report, derivative):
-    \"\"\"RK4 of one member; sampled blocks are held and stepped by Euler.
+    \"\"\"RK4 (`rk4` true) or forward Euler of one member; sampled blocks
+    are held and stepped by Euler.
 
     `derivative` receives the state derivative at t0 (every block live).
     \"\"\"
@@ -103,6 +105,7 @@ def simulate_member(t0, dt, nsteps, x0, params, const, indptr, index, gain,
     for b in range(nblocks):
         stage_live[b] = sample_every[b] == 0
     half = 0.5 * dt
+    stages_per_step = 4 if rk4 else 1
     evaluations = 0
     code = RUNNING
     where = -1
@@ -125,7 +128,7 @@ def simulate_member(t0, dt, nsteps, x0, params, const, indptr, index, gain,
                 break
         if code != RUNNING:
             break
-        for stage in range(4):
+        for stage in range(stages_per_step):
             if stage == 0:
                 ts = t
                 for i in range(nx):
@@ -178,10 +181,15 @@ def simulate_member(t0, dt, nsteps, x0, params, const, indptr, index, gain,
                         deriv[i] = 0.0
         if code != RUNNING or step == nsteps:
             break
-        sixth = dt / 6.0
-        for i in range(nx):
-            x[i] += sixth * (stages[0, i] + 2.0 * (stages[1, i] + stages[2, i])
-                             + stages[3, i])
+        if rk4:
+            sixth = dt / 6.0
+            for i in range(nx):
+                x[i] += sixth * (stages[0, i]
+                                 + 2.0 * (stages[1, i] + stages[2, i])
+                                 + stages[3, i])
+        else:
+            for i in range(nx):
+                x[i] += dt * stages[0, i]
         step += 1
     report[0] = code
     report[1] = t

@@ -24,6 +24,9 @@ DEFAULT_DT = 1e-4
 DEFAULT_STATE_BOUND = 1e6
 """Default bound on the magnitude of every state (SI units)."""
 
+METHODS = ("rk4", "euler")
+"""Fixed-step integrators of :meth:`CompiledDiagram.simulate`."""
+
 
 def compile_diagram(system, *, cache_dir=None, announce=True, helpers=None,
                     prefetch=()):
@@ -349,8 +352,9 @@ class CompiledDiagram:
                  inputs=None, sample_periods=None, log_every=1,
                  log_outputs=None, log_states=None,
                  state_bound=DEFAULT_STATE_BOUND, output_bounds=None,
-                 t0=0.0, threads=None, max_log_bytes=4 * 2 ** 30):
-        """Simulate one member or a batch with fixed-step RK4.
+                 t0=0.0, threads=None, max_log_bytes=4 * 2 ** 30,
+                 method="rk4"):
+        """Simulate one member or a batch with a fixed step.
 
         Parameters
         ----------
@@ -391,6 +395,13 @@ class CompiledDiagram:
             releases the GIL); numba's thread count (the cores) by default.
         max_log_bytes : int, optional
             Refuse to allocate logs larger than this.
+        method : {"rk4", "euler"}, optional
+            Classical Runge-Kutta (four evaluations a step, the default) or
+            forward Euler (one, first order). With Euler a block sampled at
+            ``T_s = dt`` is evaluated and stepped exactly as in continuous
+            mode, so the two results are equal; with RK4 they differ by
+            O(dt), the hold keeping the block's output through the step's
+            later stages.
 
         Returns
         -------
@@ -401,13 +412,16 @@ class CompiledDiagram:
             sample_periods=sample_periods, log_every=log_every,
             log_outputs=log_outputs, log_states=log_states,
             state_bound=state_bound, output_bounds=output_bounds, t0=t0,
-            threads=threads, max_log_bytes=max_log_bytes)[0]
+            threads=threads, max_log_bytes=max_log_bytes, method=method)[0]
 
     def _run(self, duration, *, dt, x0, params, inputs, sample_periods,
              log_every, log_outputs, log_states, state_bound, output_bounds,
-             t0, threads, max_log_bytes):
+             t0, threads, max_log_bytes, method="rk4"):
         """simulate(), also returning the state derivatives at t0."""
         module = self._module
+        if method not in METHODS:
+            raise ValueError(f"method: {method!r} is not one of "
+                             f"{', '.join(repr(m) for m in METHODS)}")
         dt = float(dt)
         if not dt > 0:
             raise ValueError(f"dt: must be > 0, got {dt!r}")
@@ -453,7 +467,7 @@ class CompiledDiagram:
 
         def run(m):
             module.simulate_member(
-                float(t0), dt, np.int64(nsteps), x0[m],
+                float(t0), dt, np.int64(nsteps), method == "rk4", x0[m],
                 tuple(p[m] for p in packed), const[m], *shared, log_y[m],
                 log_x[m], report[m], derivative[m])
 
@@ -465,7 +479,7 @@ class CompiledDiagram:
             log_y, log_x, [self.output_labels[i] for i in out_rows],
             [self.state_labels[i] for i in state_rows], bound_rows,
             bound_values, state_bound, param_list, dict(
-                dt=dt, sample_periods={
+                dt=dt, method=method, sample_periods={
                     b.name: float(period[i])
                     for i, b in enumerate(self._blocks) if every[i]},
                 wall_time=wall, compile_time=self.compile_time))

@@ -43,6 +43,9 @@ class SimulationResult:
     params : list of dict
         The parameter overrides of each member.
     dt : float
+        The integration step, s.
+    method : str
+        The integrator, ``"rk4"`` or ``"euler"``.
     sample_periods : dict
         The sampled blocks and their periods, s.
     wall_time : float
@@ -53,7 +56,8 @@ class SimulationResult:
 
     def __init__(self, time, outputs, states, output_labels, state_labels,
                  status, reasons, stop_time, rhs_evaluations, params, dt,
-                 sample_periods, wall_time, compile_time, system_name):
+                 method, sample_periods, wall_time, compile_time,
+                 system_name):
         self.time = time
         self.outputs = outputs
         self.states = states
@@ -65,6 +69,7 @@ class SimulationResult:
         self.rhs_evaluations = rhs_evaluations
         self.params = params
         self.dt = dt
+        self.method = method
         self.sample_periods = sample_periods
         self.wall_time = wall_time
         self.compile_time = compile_time
@@ -99,8 +104,9 @@ class SimulationResult:
         return cls(time_grid, log_y, log_x, output_labels, state_labels,
                    status, reasons, stop_time,
                    report[:, 4].astype(np.int64), params,
-                   extra["dt"], extra["sample_periods"], extra["wall_time"],
-                   extra["compile_time"], compiled.system.name)
+                   extra["dt"], extra["method"], extra["sample_periods"],
+                   extra["wall_time"], extra["compile_time"],
+                   compiled.system.name)
 
     def __len__(self):
         return self.outputs.shape[0]
