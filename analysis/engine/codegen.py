@@ -1,10 +1,10 @@
 """The generated fused loop of a diagram, and where it is cached.
 
 The Python source of one fixed-step loop per diagram (RK4 or forward
-Euler, chosen per run), calling the blocks' own
-compiled kernels in the order of :mod:`.graph`, is written under a name
-derived from a hash of its text into :func:`cache_directory`, so that
-numba's ``cache=True`` keeps its machine code between processes.
+Euler, chosen per run), calling the blocks' own compiled kernels in the
+order of :mod:`.graph`, is written under a name derived from a hash of its
+text into :func:`cache_directory`, so that numba's ``cache=True`` keeps its
+machine code between processes.
 """
 
 from __future__ import annotations
