@@ -219,11 +219,13 @@ d1 = 0.67183 m). Link inertias only; the reflected motor inertias
 # Recursive Newton-Euler on one pose
 # --------------------------------------------------------------------------
 
-# numba sends ``@`` on 3x3 arrays to BLAS, whose call overhead is a hundred
-# times the arithmetic, and every small array it allocates costs as much as
-# a Newton-Euler link; so these kernels work in loops on a few arrays made
-# once per call and shared by the passes that need them (four for one
-# forward-dynamics call).
+# The Newton-Euler pass works on tuples: a vector is a 3-tuple, a 3x3
+# matrix a 9-tuple row by row, a link's frame and body tuples of those.
+# numba keeps tuples in registers, so the passes allocate nothing: on
+# arrays filled per call, a forward-dynamics call (four passes) took 0.93
+# to 0.95 us, on tuples 0.79 to 0.84 us, with the same operations in the
+# same order (equal results). numba would also send ``@`` on 3x3 arrays to
+# BLAS, whose call costs a hundred times the arithmetic.
 
 @njit(cache=True)
 def dot3(a, b):
@@ -232,100 +234,108 @@ def dot3(a, b):
 
 
 @njit(cache=True)
-def solve3(m, b):
-    """Solve ``m x = b`` for a 3x3 matrix by Cramer's rule (NaN if singular)."""
-    c00 = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
-    c01 = m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]
-    c02 = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
-    det = m[0, 0] * c00 + m[0, 1] * c01 + m[0, 2] * c02
-    out = np.empty(3)
+def _solve_columns(c0, c1, c2, b):
+    """Solve ``m x = b`` by Cramer's rule, m given by its columns (3-tuples).
+
+    Returns a 3-tuple, NaN if m is singular or not finite.
+    """
+    c00 = c1[1] * c2[2] - c2[1] * c1[2]
+    c01 = c2[1] * c0[2] - c0[1] * c2[2]
+    c02 = c0[1] * c1[2] - c1[1] * c0[2]
+    det = c0[0] * c00 + c1[0] * c01 + c2[0] * c02
     if det == 0.0 or not math.isfinite(det):
-        for i in range(3):
-            out[i] = np.nan
-        return out
-    c10 = m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]
-    c11 = m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]
-    c12 = m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]
-    c20 = m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]
-    c21 = m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]
-    c22 = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
-    out[0] = (c00 * b[0] + c10 * b[1] + c20 * b[2]) / det
-    out[1] = (c01 * b[0] + c11 * b[1] + c21 * b[2]) / det
-    out[2] = (c02 * b[0] + c12 * b[1] + c22 * b[2]) / det
+        return (np.nan, np.nan, np.nan)
+    c10 = c2[0] * c1[2] - c1[0] * c2[2]
+    c11 = c0[0] * c2[2] - c2[0] * c0[2]
+    c12 = c1[0] * c0[2] - c0[0] * c1[2]
+    c20 = c1[0] * c2[1] - c2[0] * c1[1]
+    c21 = c2[0] * c0[1] - c0[0] * c2[1]
+    c22 = c0[0] * c1[1] - c1[0] * c0[1]
+    return ((c00 * b[0] + c10 * b[1] + c20 * b[2]) / det,
+            (c01 * b[0] + c11 * b[1] + c21 * b[2]) / det,
+            (c02 * b[0] + c12 * b[1] + c22 * b[2]) / det)
+
+
+@njit(cache=True)
+def solve3(m, b):
+    """Solve ``m x = b`` for a 3x3 array by Cramer's rule (NaN if singular)."""
+    x = _solve_columns((m[0, 0], m[1, 0], m[2, 0]),
+                       (m[0, 1], m[1, 1], m[2, 1]),
+                       (m[0, 2], m[1, 2], m[2, 2]), (b[0], b[1], b[2]))
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = x[i]
     return out
 
 
 @njit(cache=True)
-def _fill_frames(robot, q, frames):
-    """DH frames of one pose into `frames`, shape (3, 4, 3).
+def _frame(robot, k, angle):
+    """DH frame of joint k at `angle`: ``(R_k, p*_k)``.
 
-    ``frames[k, :3]`` is the rotation R_k from frame k to frame k-1 and
-    ``frames[k, 3]`` the origin of frame k seen from frame k-1, in frame k
-    coordinates (``p*`` of Luh, Walker and Paul).
+    R_k (a 9-tuple, row by row) rotates frame k to frame k-1; p*_k is the
+    origin of frame k seen from frame k-1, in frame k coordinates (``p*``
+    of Luh, Walker and Paul).
     """
-    for k in range(3):
-        ct, st = math.cos(q[k]), math.sin(q[k])
-        ca, sa = robot[_COS_ALPHA + k], robot[_SIN_ALPHA + k]
-        a, d = robot[_A + k], robot[_D + k]
-        rot = frames[k]
-        rot[0, 0], rot[0, 1], rot[0, 2] = ct, -st * ca, st * sa
-        rot[1, 0], rot[1, 1], rot[1, 2] = st, ct * ca, -ct * sa
-        rot[2, 0], rot[2, 1], rot[2, 2] = 0.0, sa, ca
-        rot[3, 0], rot[3, 1], rot[3, 2] = a, d * sa, d * ca
+    ct, st = math.cos(angle), math.sin(angle)
+    ca, sa = robot[_COS_ALPHA + k], robot[_SIN_ALPHA + k]
+    a, d = robot[_A + k], robot[_D + k]
+    return ((ct, -st * ca, st * sa, st, ct * ca, -ct * sa, 0.0, sa, ca),
+            (a, d * sa, d * ca))
 
 
 @njit(cache=True)
-def _add_point_inertia(inertia, mass, r0, r1, r2):
-    """``inertia += mass (|r|^2 E - r r^T)``: parallel-axis shift by r."""
+def _frames(robot, q):
+    """The DH frames of the three joints at pose q."""
+    return (_frame(robot, 0, q[0]), _frame(robot, 1, q[1]),
+            _frame(robot, 2, q[2]))
+
+
+@njit(cache=True)
+def _link_body(robot, k):
+    """Mass properties of link k: ``(centre of mass, inertia, mass)``.
+
+    The centre of mass is in frame k, the inertia (a 9-tuple) about it.
+    """
+    base = _INERTIA + 6 * k
+    xx, yy, zz = robot[base], robot[base + 1], robot[base + 2]
+    xy, yz, xz = robot[base + 3], robot[base + 4], robot[base + 5]
+    com = (robot[_COM + 3 * k], robot[_COM + 3 * k + 1],
+           robot[_COM + 3 * k + 2])
+    return com, (xx, xy, xz, xy, yy, yz, xz, yz, zz), robot[_MASS + k]
+
+
+@njit(cache=True)
+def _shifted_inertia(inertia, mass, r0, r1, r2):
+    """``inertia + mass (|r|^2 E - r r^T)``: parallel-axis shift by r."""
     rr = r0 * r0 + r1 * r1 + r2 * r2
-    inertia[0, 0] += mass * (rr - r0 * r0)
-    inertia[1, 1] += mass * (rr - r1 * r1)
-    inertia[2, 2] += mass * (rr - r2 * r2)
-    inertia[0, 1] -= mass * r0 * r1
-    inertia[1, 0] -= mass * r0 * r1
-    inertia[1, 2] -= mass * r1 * r2
-    inertia[2, 1] -= mass * r1 * r2
-    inertia[0, 2] -= mass * r0 * r2
-    inertia[2, 0] -= mass * r0 * r2
+    return (inertia[0] + mass * (rr - r0 * r0), inertia[1] - mass * r0 * r1,
+            inertia[2] - mass * r0 * r2, inertia[3] - mass * r0 * r1,
+            inertia[4] + mass * (rr - r1 * r1), inertia[5] - mass * r1 * r2,
+            inertia[6] - mass * r0 * r2, inertia[7] - mass * r1 * r2,
+            inertia[8] + mass * (rr - r2 * r2))
 
 
 @njit(cache=True)
-def _fill_bodies(robot, payload, bodies):
-    """Link mass properties into `bodies`, shape (3, 5, 3).
+def _bodies(robot, payload):
+    """Mass properties of the three links, the payload folded into link 3.
 
-    ``bodies[k, 0]`` is the centre of mass of link k, ``bodies[k, 1:4]``
-    its inertia about that centre (frame k) and ``bodies[k, 4, 0]`` its
-    mass. The payload, a point mass at the wrist centre ((0, 0, d4) in
-    frame 3), is folded into link 3: the inertia moves to the new centre
-    of mass by the parallel-axis theorem.
+    The payload, a point mass at the wrist centre ((0, 0, d4) in frame 3),
+    moves link 3's centre of mass, and its inertia moves to the new centre
+    by the parallel-axis theorem.
     """
-    for k in range(3):
-        base = _INERTIA + 6 * k
-        inertia = bodies[k, 1:4]
-        inertia[0, 0], inertia[1, 1] = robot[base], robot[base + 1]
-        inertia[2, 2] = robot[base + 2]
-        inertia[0, 1] = inertia[1, 0] = robot[base + 3]
-        inertia[1, 2] = inertia[2, 1] = robot[base + 4]
-        inertia[0, 2] = inertia[2, 0] = robot[base + 5]
-        for i in range(3):
-            bodies[k, 0, i] = robot[_COM + 3 * k + i]
-        bodies[k, 4, 0] = robot[_MASS + k]
-        bodies[k, 4, 1] = bodies[k, 4, 2] = 0.0
-    if payload == 0.0:
-        return
-    com, inertia = bodies[2, 0], bodies[2, 1:4]
-    mass, point_z = bodies[2, 4, 0], robot[_D4]
-    total = mass + payload
-    c0, c1 = mass * com[0] / total, mass * com[1] / total
-    c2 = (mass * com[2] + payload * point_z) / total
-    _add_point_inertia(inertia, mass, com[0] - c0, com[1] - c1, com[2] - c2)
-    _add_point_inertia(inertia, payload, -c0, -c1, point_z - c2)
-    com[0], com[1], com[2] = c0, c1, c2
-    bodies[2, 4, 0] = total
+    last = _link_body(robot, 2)
+    if payload != 0.0:
+        com, inertia, mass = last
+        point_z = robot[_D4]
+        total = mass + payload
+        c0, c1 = mass * com[0] / total, mass * com[1] / total
+        c2 = (mass * com[2] + payload * point_z) / total
+        inertia = _shifted_inertia(inertia, mass, com[0] - c0, com[1] - c1,
+                                   com[2] - c2)
+        inertia = _shifted_inertia(inertia, payload, -c0, -c1, point_z - c2)
+        last = ((c0, c1, c2), inertia, total)
+    return _link_body(robot, 0), _link_body(robot, 1), last
 
-
-# Vectors of the Newton-Euler pass are tuples, which stay in registers;
-# array views would each cost a reference count.
 
 @njit(cache=True)
 def _cross(a, b):
@@ -335,97 +345,126 @@ def _cross(a, b):
 
 
 @njit(cache=True)
+def _add(a, b):
+    """``a + b`` of 3-tuples."""
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+@njit(cache=True)
 def _add3(a, b, c):
     """``a + b + c`` of 3-tuples."""
     return (a[0] + b[0] + c[0], a[1] + b[1] + c[1], a[2] + b[2] + c[2])
 
 
 @njit(cache=True)
-def _times(array, k, row, v):
-    """``M v`` for the 3x3 matrix M in rows row..row+2 of ``array[k]``."""
-    return (array[k, row, 0] * v[0] + array[k, row, 1] * v[1]
-            + array[k, row, 2] * v[2],
-            array[k, row + 1, 0] * v[0] + array[k, row + 1, 1] * v[1]
-            + array[k, row + 1, 2] * v[2],
-            array[k, row + 2, 0] * v[0] + array[k, row + 2, 1] * v[1]
-            + array[k, row + 2, 2] * v[2])
+def _times(m, v):
+    """``M v`` for a 9-tuple matrix M."""
+    return (m[0] * v[0] + m[1] * v[1] + m[2] * v[2],
+            m[3] * v[0] + m[4] * v[1] + m[5] * v[2],
+            m[6] * v[0] + m[7] * v[1] + m[8] * v[2])
 
 
 @njit(cache=True)
-def _rotate_back(frames, k, v):
-    """``R_k^T v``: a frame-(k-1) vector in frame k."""
-    return (frames[k, 0, 0] * v[0] + frames[k, 1, 0] * v[1]
-            + frames[k, 2, 0] * v[2],
-            frames[k, 0, 1] * v[0] + frames[k, 1, 1] * v[1]
-            + frames[k, 2, 1] * v[2],
-            frames[k, 0, 2] * v[0] + frames[k, 1, 2] * v[1]
-            + frames[k, 2, 2] * v[2])
+def _times_transpose(m, v):
+    """``M^T v`` for a 9-tuple matrix M: with R_k, a frame-(k-1) vector in
+    frame k."""
+    return (m[0] * v[0] + m[3] * v[1] + m[6] * v[2],
+            m[1] * v[0] + m[4] * v[1] + m[7] * v[2],
+            m[2] * v[0] + m[5] * v[1] + m[8] * v[2])
 
 
 @njit(cache=True)
-def _row(array, k, i):
-    """``array[k, i]`` of a 3-D array as a 3-tuple."""
-    return (array[k, i, 0], array[k, i, 1], array[k, i, 2])
+def _outward(frame, body, w, dw, dv, tip, dq, ddq):
+    """One link of the outward sweep.
+
+    From the previous link's angular velocity `w`, angular acceleration
+    `dw` and origin acceleration `dv` (gravity included), and the wrist
+    force `tip` (all in its frame), the same for link k and the force
+    ``F = m (dw x s + w x (w x s) + dv)`` and moment ``N = I dw + w x
+    (I w)`` that link k's motion needs.
+    """
+    rotation, pstar = frame
+    com, inertia, mass = body
+    # dw_k = R^T (dw + z ddq + w x z dq), w x z = (w_y, -w_x, 0).
+    dw = _times_transpose(rotation, (dw[0] + w[1] * dq, dw[1] - w[0] * dq,
+                                     dw[2] + ddq))
+    w = _times_transpose(rotation, (w[0], w[1], w[2] + dq))
+    # dv_k = dw x p* + w x (w x p*) + R^T dv.
+    dv = _add3(_times_transpose(rotation, dv), _cross(dw, pstar),
+               _cross(w, _cross(w, pstar)))
+    tip = _times_transpose(rotation, tip)
+    force = _add3(dv, _cross(dw, com), _cross(w, _cross(w, com)))
+    force = (mass * force[0], mass * force[1], mass * force[2])
+    moment = _add(_times(inertia, dw), _cross(w, _times(inertia, w)))
+    return w, dw, dv, tip, force, moment
 
 
-# Rows of the scratch array of _newton_euler: the links' forces, then
-# their moments.
-_SCRATCH_ROWS = 6
+@njit(cache=True)
+def _inward(frame, body, force, moment, f, n):
+    """One link of the backward sweep: the force `f` and moment `n` (about
+    the frame's origin) that link k-1 exerts on link k, and joint k's torque.
+    `f` and `n` come in as link k+1's, already in frame k.
+    """
+    rotation, pstar = frame
+    com = body[0]
+    n = _add3(n, _cross(_add(pstar, com), force), moment)
+    f = _add(f, force)
+    # z_{k-1} in frame k is the last row of R_k.
+    return f, n, (n[0] * rotation[6] + n[1] * rotation[7]
+                  + n[2] * rotation[8])
+
+
+@njit(cache=True)
+def _to_previous(frame_next, pstar, f, n):
+    """Link k+1's `f`, `n` in frame k+1 to frame k, `n` moved to frame k's
+    origin: ``n = R (n + (R^T p*_k) x f)``, ``f = R f``."""
+    rotation = frame_next[0]
+    lever = _times_transpose(rotation, pstar)
+    return _times(rotation, f), _times(rotation, _add(n, _cross(lever, f)))
 
 
 @njit(cache=True)
 def _newton_euler(robot, frames, bodies, dq, ddq, gravity_vector,
-                  wrist_force, scratch, tau):
-    """One Newton-Euler pass on filled frames and bodies, into `tau`.
+                  wrist_force):
+    """One Newton-Euler pass: the joint torques (a 3-tuple).
 
     Velocities and accelerations go out from the base, forces and moments
-    (about the origin of the previous frame) come back; the force the
-    wrist centre exerts on the environment enters link 3 at the start of
-    the backward sweep, which adds ``J(q)^T wrist_force``.
+    come back; the force the wrist centre exerts on the environment enters
+    link 3 at the start of the backward sweep, which adds
+    ``J(q)^T wrist_force``. Vectors are 3-tuples.
     """
-    w = (0.0, 0.0, 0.0)
-    dw = (0.0, 0.0, 0.0)
+    zero = (0.0, 0.0, 0.0)
     dv = (-gravity_vector[0], -gravity_vector[1], -gravity_vector[2])
-    tip = (wrist_force[0], wrist_force[1], wrist_force[2])
-    for k in range(3):
-        # dw_k = R^T (dw + z ddq + w x z dq), w x z = (w_y, -w_x, 0).
-        dw = _rotate_back(frames, k, (dw[0] + w[1] * dq[k],
-                                      dw[1] - w[0] * dq[k], dw[2] + ddq[k]))
-        w = _rotate_back(frames, k, (w[0], w[1], w[2] + dq[k]))
-        # dv_k = dw x p* + w x (w x p*) + R^T dv.
-        pstar = _row(frames, k, 3)
-        dv = _add3(_rotate_back(frames, k, dv), _cross(dw, pstar),
-                   _cross(w, _cross(w, pstar)))
-        tip = _rotate_back(frames, k, tip)
-        # F = m (dw x s + w x (w x s) + dv),  N = I dw + w x (I w).
-        com, mass = _row(bodies, k, 0), bodies[k, 4, 0]
-        force = _add3(dv, _cross(dw, com), _cross(w, _cross(w, com)))
-        moment = _add3(_times(bodies, k, 1, dw),
-                       _cross(w, _times(bodies, k, 1, w)),
-                       (0.0, 0.0, 0.0))
-        for i in range(3):
-            scratch[k, i] = mass * force[i]
-            scratch[3 + k, i] = moment[i]
+    w, dw, dv, tip, force0, moment0 = _outward(
+        frames[0], bodies[0], zero, zero, dv, wrist_force, dq[0], ddq[0])
+    w, dw, dv, tip, force1, moment1 = _outward(
+        frames[1], bodies[1], w, dw, dv, tip, dq[1], ddq[1])
+    w, dw, dv, tip, force2, moment2 = _outward(
+        frames[2], bodies[2], w, dw, dv, tip, dq[2], ddq[2])
     # The wrist centre is at p*_3 + (0, 0, d4) from the origin of frame 2.
-    f = tip
-    pstar = _row(frames, 2, 3)
+    pstar = frames[2][1]
     n = _cross((pstar[0], pstar[1], pstar[2] + robot[_D4]), tip)
-    for k in range(2, -1, -1):
-        if k < 2:
-            # n = R (n + (R^T p*_k) x f),  f = R f.
-            lever = _rotate_back(frames, k + 1, _row(frames, k, 3))
-            n = _times(frames, k + 1, 0,
-                       _add3(n, _cross(lever, f), (0.0, 0.0, 0.0)))
-            f = _times(frames, k + 1, 0, f)
-        force = (scratch[k, 0], scratch[k, 1], scratch[k, 2])
-        pstar, com = _row(frames, k, 3), _row(bodies, k, 0)
-        n = _add3(n, _cross((pstar[0] + com[0], pstar[1] + com[1],
-                             pstar[2] + com[2]), force),
-                  (scratch[3 + k, 0], scratch[3 + k, 1], scratch[3 + k, 2]))
-        f = _add3(f, force, (0.0, 0.0, 0.0))
-        # z_{k-1} in frame k is the last row of R_k.
-        tau[k] = (n[0] * frames[k, 2, 0] + n[1] * frames[k, 2, 1]
-                  + n[2] * frames[k, 2, 2])
+    f, n, tau2 = _inward(frames[2], bodies[2], force2, moment2, tip, n)
+    f, n = _to_previous(frames[2], frames[1][1], f, n)
+    f, n, tau1 = _inward(frames[1], bodies[1], force1, moment1, f, n)
+    f, n = _to_previous(frames[1], frames[0][1], f, n)
+    f, n, tau0 = _inward(frames[0], bodies[0], force0, moment0, f, n)
+    return (tau0, tau1, tau2)
+
+
+@njit(cache=True)
+def _triple(v):
+    """The first three entries of an array as a 3-tuple."""
+    return (v[0], v[1], v[2])
+
+
+@njit(cache=True)
+def _array(v):
+    """A 3-tuple as a new array."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = v[i]
+    return out
 
 
 @njit(cache=True)
@@ -452,64 +491,52 @@ def rnea_pose(robot, payload, q, dq, ddq, gravity_vector, wrist_force):
     -------
     ndarray, shape (3,)
     """
-    frames = np.empty((3, 4, 3))
-    bodies = np.empty((3, 5, 3))
-    scratch = np.empty((_SCRATCH_ROWS, 3))
-    tau = np.empty(3)
-    _fill_frames(robot, q, frames)
-    _fill_bodies(robot, payload, bodies)
-    _newton_euler(robot, frames, bodies, dq, ddq, gravity_vector,
-                  wrist_force, scratch, tau)
-    return tau
+    return _array(_newton_euler(
+        robot, _frames(robot, q), _bodies(robot, payload), _triple(dq),
+        _triple(ddq), _triple(gravity_vector), _triple(wrist_force)))
 
 
 @njit(cache=True)
 def rnea_poses(robot, payload, q, dq, ddq, gravity_vector, wrist_force):
     """:func:`rnea_pose` of several poses of one arm, shape (n, 3).
 
-    The link bodies are filled once for all the poses. `q`, `dq`, `ddq`
-    and `wrist_force` have shape (n, 3); `payload` and `gravity_vector`
-    are shared.
+    The link bodies are made once for all the poses. `q`, `dq`, `ddq` and
+    `wrist_force` have shape (n, 3); `payload` and `gravity_vector` are
+    shared.
     """
-    count = q.shape[0]
-    frames = np.empty((3, 4, 3))
-    bodies = np.empty((3, 5, 3))
-    scratch = np.empty((_SCRATCH_ROWS, 3))
-    tau = np.empty((count, 3))
-    _fill_bodies(robot, payload, bodies)
-    for i in range(count):
-        _fill_frames(robot, q[i], frames)
-        _newton_euler(robot, frames, bodies, dq[i], ddq[i], gravity_vector,
-                      wrist_force[i], scratch, tau[i])
+    bodies = _bodies(robot, payload)
+    gravity_vector = _triple(gravity_vector)
+    tau = np.empty((q.shape[0], 3))
+    for i in range(q.shape[0]):
+        torque = _newton_euler(robot, _frames(robot, q[i]), bodies,
+                               _triple(dq[i]), _triple(ddq[i]),
+                               gravity_vector, _triple(wrist_force[i]))
+        for j in range(3):
+            tau[i, j] = torque[j]
     return tau
 
 
 @njit(cache=True)
-def _mass_matrix_into(robot, frames, bodies, scratch, mass):
-    """M(q) of filled frames and bodies into `mass`: one pass per column."""
-    zero, unit, column = scratch[_SCRATCH_ROWS], scratch[_SCRATCH_ROWS + 1], \
-        scratch[_SCRATCH_ROWS + 2]
-    for i in range(3):
-        zero[i] = 0.0
-    for j in range(3):
-        for i in range(3):
-            unit[i] = 1.0 if i == j else 0.0
-        _newton_euler(robot, frames, bodies, zero, unit, zero, zero,
-                      scratch, column)
-        for i in range(3):
-            mass[i, j] = column[i]
+def _mass_columns(robot, frames, bodies):
+    """The columns of M(q): one Newton-Euler pass per unit acceleration."""
+    zero = (0.0, 0.0, 0.0)
+    return (_newton_euler(robot, frames, bodies, zero, (1.0, 0.0, 0.0),
+                          zero, zero),
+            _newton_euler(robot, frames, bodies, zero, (0.0, 1.0, 0.0),
+                          zero, zero),
+            _newton_euler(robot, frames, bodies, zero, (0.0, 0.0, 1.0),
+                          zero, zero))
 
 
 @njit(cache=True)
 def mass_matrix_pose(robot, payload, q):
     """Link inertia matrix M(q) of one pose, shape (3, 3)."""
-    frames = np.empty((3, 4, 3))
-    bodies = np.empty((3, 5, 3))
-    scratch = np.empty((_SCRATCH_ROWS + 3, 3))
+    columns = _mass_columns(robot, _frames(robot, q),
+                            _bodies(robot, payload))
     mass = np.empty((3, 3))
-    _fill_frames(robot, q, frames)
-    _fill_bodies(robot, payload, bodies)
-    _mass_matrix_into(robot, frames, bodies, scratch, mass)
+    for j in range(3):
+        for i in range(3):
+            mass[i, j] = columns[j][i]
     return mass
 
 
@@ -523,19 +550,12 @@ def forward_dynamics_pose(robot, payload, q, dq, torque, gravity_vector,
     error: a kernel cannot raise inside a compiled loop, and the
     simulators' divergence checks stop the run on the NaN.
     """
-    frames = np.empty((3, 4, 3))
-    bodies = np.empty((3, 5, 3))
-    scratch = np.empty((_SCRATCH_ROWS + 3, 3))
-    mass = np.empty((3, 3))
-    rhs = np.empty(3)
-    _fill_frames(robot, q, frames)
-    _fill_bodies(robot, payload, bodies)
-    _mass_matrix_into(robot, frames, bodies, scratch, mass)
-    _newton_euler(robot, frames, bodies, dq, scratch[_SCRATCH_ROWS],
-                  gravity_vector, wrist_force, scratch, rhs)
-    for i in range(3):
-        rhs[i] = torque[i] - rhs[i]
-    return solve3(mass, rhs)
+    frames, bodies = _frames(robot, q), _bodies(robot, payload)
+    c0, c1, c2 = _mass_columns(robot, frames, bodies)
+    bias = _newton_euler(robot, frames, bodies, _triple(dq), (0.0, 0.0, 0.0),
+                         _triple(gravity_vector), _triple(wrist_force))
+    return _array(_solve_columns(c0, c1, c2, (
+        torque[0] - bias[0], torque[1] - bias[1], torque[2] - bias[2])))
 
 
 # --------------------------------------------------------------------------
