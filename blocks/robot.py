@@ -257,15 +257,26 @@ def _solve_columns(c0, c1, c2, b):
 
 
 @njit(cache=True)
-def solve3(m, b):
-    """Solve ``m x = b`` for a 3x3 array by Cramer's rule (NaN if singular)."""
-    x = _solve_columns((m[0, 0], m[1, 0], m[2, 0]),
-                       (m[0, 1], m[1, 1], m[2, 1]),
-                       (m[0, 2], m[1, 2], m[2, 2]), (b[0], b[1], b[2]))
+def _triple(v):
+    """The first three entries of an array as a 3-tuple."""
+    return (v[0], v[1], v[2])
+
+
+@njit(cache=True)
+def _array(v):
+    """A 3-tuple as a new array."""
     out = np.empty(3)
     for i in range(3):
-        out[i] = x[i]
+        out[i] = v[i]
     return out
+
+
+@njit(cache=True)
+def solve3(m, b):
+    """Solve ``m x = b`` for a 3x3 array by Cramer's rule (NaN if singular)."""
+    return _array(_solve_columns((m[0, 0], m[1, 0], m[2, 0]),
+                                 (m[0, 1], m[1, 1], m[2, 1]),
+                                 (m[0, 2], m[1, 2], m[2, 2]), _triple(b)))
 
 
 @njit(cache=True)
@@ -450,21 +461,6 @@ def _newton_euler(robot, frames, bodies, dq, ddq, gravity_vector,
     f, n = _to_previous(frames[1], frames[0][1], f, n)
     f, n, tau0 = _inward(frames[0], bodies[0], force0, moment0, f, n)
     return (tau0, tau1, tau2)
-
-
-@njit(cache=True)
-def _triple(v):
-    """The first three entries of an array as a 3-tuple."""
-    return (v[0], v[1], v[2])
-
-
-@njit(cache=True)
-def _array(v):
-    """A 3-tuple as a new array."""
-    out = np.empty(3)
-    for i in range(3):
-        out[i] = v[i]
-    return out
 
 
 @njit(cache=True)

@@ -418,12 +418,13 @@ class CompiledDiagram:
 
     def _run(self, duration, *, dt, x0, params, inputs, sample_periods,
              log_every, log_outputs, log_states, state_bound, output_bounds,
-             t0, threads, max_log_bytes, method="rk4"):
+             t0, threads, max_log_bytes, method):
         """simulate(), also returning the state derivatives at t0."""
         module = self._module
         if method not in METHODS:
             raise ValueError(f"method: {method!r} is not one of "
                              f"{', '.join(repr(m) for m in METHODS)}")
+        rk4 = method == "rk4"
         dt = float(dt)
         if not dt > 0:
             raise ValueError(f"dt: must be > 0, got {dt!r}")
@@ -469,7 +470,7 @@ class CompiledDiagram:
 
         def run(m):
             module.simulate_member(
-                float(t0), dt, np.int64(nsteps), method == "rk4", x0[m],
+                float(t0), dt, np.int64(nsteps), rk4, x0[m],
                 tuple(p[m] for p in packed), const[m], *shared, log_y[m],
                 log_x[m], report[m], derivative[m])
 
@@ -517,7 +518,7 @@ class CompiledDiagram:
             sample_periods={b.name: None for b in self._blocks},
             log_every=1, log_outputs=None,
             log_states=False, state_bound=np.inf, output_bounds=None,
-            t0=float(t), threads=1, max_log_bytes=np.inf)
+            t0=float(t), threads=1, max_log_bytes=np.inf, method="rk4")
         return derivative[0], result.outputs[0, 0]
 
     def rk4_stability(self, x, dt=DEFAULT_DT, t=0.0, params=None,
