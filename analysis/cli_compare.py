@@ -45,7 +45,7 @@ def _cmd_compare(args):
 
 def register(commands):
     """Add the ``compare`` subcommand to argparse `commands`."""
-    from .compare import DEFAULT_CONDITIONS, DEFAULT_CONTROLLERS
+    from .compare_names import DEFAULT_CONDITIONS, DEFAULT_CONTROLLERS
     parser = commands.add_parser(
         "compare", help="simulate controllers under conditions and tabulate "
                         "the metrics, torques and the paper's claims")

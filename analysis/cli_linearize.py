@@ -13,7 +13,6 @@ import math
 import time
 from pathlib import Path
 
-import control as ct
 import numpy as np
 
 from .cli import positive_float
@@ -146,6 +145,8 @@ def linear_analysis(scenario, out, phase=None, treatment=None, grid=10,
     dict
         What ``linear.json`` holds.
     """
+    import control as ct
+
     from . import linear_plots as plots
     from .linear_blocks import SlidingTreatment
     from .linear_loop import (force_loop, pi_limits, pi_stability_map,
@@ -295,6 +296,8 @@ def _treatments(scenario):
 
 def _step_comparison(scenario, model, point, step=5.0, horizon=0.3):
     """F after a step of F_d: the linear model and the nonlinear diagram."""
+    import control as ct
+
     from .linear_validation import simulate_step
     run_time, force = simulate_step(scenario, point.position, point.state, {},
                                     horizon=horizon, step=step,

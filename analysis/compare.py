@@ -45,6 +45,8 @@ from flexforce.blocks.reference import circle_output
 from flexforce.diagrams.hybrid import hybrid_force_position
 from flexforce.diagrams.scenario import default_scenario
 
+from .compare_names import (CONDITIONS, CONTROLLERS, DEFAULT_CONDITIONS,
+                            DEFAULT_CONTROLLERS, REALISTIC)
 from .errors import SimulationDiverged
 from .metrics import HF_CUTOFF_HZ, METRIC_KEYS
 from .results import SimulationResult
@@ -56,41 +58,6 @@ __all__ = ["CONTROLLERS", "CONDITIONS", "DEFAULT_CONTROLLERS",
            "check_names", "default_engine", "physical_signals", "run_pair",
            "compare", "claims", "summary_markdown", "PairRun", "Comparison",
            "CHATTERING_MEASURES", "SAVED_SIGNALS"]
-
-CONTROLLERS = {
-    "fstsmc": "super-twisting with the fuzzy sign (the paper's)",
-    "stsmc": "super-twisting with the plain sign",
-    "stsmc-bl": "super-twisting with a boundary layer sat(S / stc_phi)",
-    "smc": "first-order sliding mode u_eq - k sign(S)",
-    "pd": "motor-side PD with spring-torque feed-forward",
-    "rigid": "super-twisting (fuzzy sign) on a rigid-joint model: "
-             "theta_d = q_d, q_hat = theta",
-}
-"""Controller names of :func:`controller_setup` and what each is."""
-
-CONDITIONS = {
-    "ideal": "the scenario as it is",
-    "digital-1khz": "controller sampled at 1 kHz, zero-order hold",
-    "digital-4khz": "controller sampled at 4 kHz, zero-order hold",
-    "quantised": "motor encoders with 2^16 counts per motor turn",
-    "noisy": "noise of 1e-3 rad/s on the motor speeds and 0.5 N on each "
-             "force component, new every 0.1 ms",
-    "limited": "motor torques limited to 100 N m",
-    "heavy-10": "the controller's model 10 % heavy (links' masses)",
-    "heavy-20": "the controller's model 20 % heavy",
-    "light-10": "the controller's model 10 % light",
-    "light-20": "the controller's model 20 % light",
-    "damped": "physical joint damping of 5 % of critical at the start pose",
-}
-REALISTIC = ("digital-1khz", "quantised", "noisy", "limited", "heavy-10",
-             "damped")
-CONDITIONS["realistic"] = " + ".join(REALISTIC)
-"""Condition names of :func:`apply_condition`. ``digital-<f>khz``,
-``heavy-<n>`` and ``light-<n>`` accept any number, and names joined by
-``+`` combine (``digital-1khz+noisy``)."""
-
-DEFAULT_CONTROLLERS = tuple(CONTROLLERS)
-DEFAULT_CONDITIONS = ("ideal", "digital-1khz")
 
 CHATTERING_MEASURES = (
     ("chattering_index", "total variation of tau", "N m/s"),

@@ -89,3 +89,24 @@ def test_scenario_show_prints_the_default(capsys):
     assert main(["scenario", "show"]) == 0
     out = capsys.readouterr().out
     assert tomllib.loads(out)["controller"]["stc"]["alpha"] == [600.0] * 3
+
+
+def test_cli_parses_and_refuses_options_without_the_heavy_imports():
+    # python-control and numba take seconds to import on a slow machine;
+    # --help and a bad option must not wait for them.
+    import subprocess
+    import sys
+    script = (
+        "import sys\n"
+        "from flexforce.analysis.cli import main\n"
+        "try:\n"
+        "    main(['run', '--horizon', '-1'])\n"
+        "except SystemExit as stop:\n"
+        "    code = stop.code\n"
+        "heavy = sorted({'control', 'numba', 'matplotlib', 'skfuzzy'}\n"
+        "               & set(sys.modules))\n"
+        "print(code, heavy)\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True,
+                          text=True, check=True)
+    assert done.stdout.split("\n")[0] == "2 []"
+    assert "--horizon: must be > 0, got -1" in done.stderr

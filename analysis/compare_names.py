@@ -1,0 +1,43 @@
+"""Names of the controllers and conditions that ``flexforce compare`` knows.
+
+A module of its own, holding no code, so that the command line can offer
+them without importing the simulation (:mod:`.compare` implements them).
+"""
+
+__all__ = ["CONTROLLERS", "CONDITIONS", "REALISTIC", "DEFAULT_CONTROLLERS",
+           "DEFAULT_CONDITIONS"]
+
+CONTROLLERS = {
+    "fstsmc": "super-twisting with the fuzzy sign (the paper's)",
+    "stsmc": "super-twisting with the plain sign",
+    "stsmc-bl": "super-twisting with a boundary layer sat(S / stc_phi)",
+    "smc": "first-order sliding mode u_eq - k sign(S)",
+    "pd": "motor-side PD with spring-torque feed-forward",
+    "rigid": "super-twisting (fuzzy sign) on a rigid-joint model: "
+             "theta_d = q_d, q_hat = theta",
+}
+"""Controller names of :func:`.compare.controller_setup` and what each is."""
+
+CONDITIONS = {
+    "ideal": "the scenario as it is",
+    "digital-1khz": "controller sampled at 1 kHz, zero-order hold",
+    "digital-4khz": "controller sampled at 4 kHz, zero-order hold",
+    "quantised": "motor encoders with 2^16 counts per motor turn",
+    "noisy": "noise of 1e-3 rad/s on the motor speeds and 0.5 N on each "
+             "force component, new every 0.1 ms",
+    "limited": "motor torques limited to 100 N m",
+    "heavy-10": "the controller's model 10 % heavy (links' masses)",
+    "heavy-20": "the controller's model 20 % heavy",
+    "light-10": "the controller's model 10 % light",
+    "light-20": "the controller's model 20 % light",
+    "damped": "physical joint damping of 5 % of critical at the start pose",
+}
+REALISTIC = ("digital-1khz", "quantised", "noisy", "limited", "heavy-10",
+             "damped")
+CONDITIONS["realistic"] = " + ".join(REALISTIC)
+"""Condition names of :func:`.compare.apply_condition`. ``digital-<f>khz``,
+``heavy-<n>`` and ``light-<n>`` accept any number, and names joined by
+``+`` combine (``digital-1khz+noisy``)."""
+
+DEFAULT_CONTROLLERS = tuple(CONTROLLERS)
+DEFAULT_CONDITIONS = ("ideal", "digital-1khz")
