@@ -87,7 +87,7 @@ def test_pd_closed_loop_poles_are_the_designed_ones():
         inplist=signals("theta_d") + signals("dtheta_d")
         + signals("ddtheta_d") + signals("q_hat") + signals("sgn")
         + signals("q_d"),
-        outlist=signals("theta"))
+        outlist=signals("theta"), ignore_outputs=signals("S"))
     linear = ct.linearize(loop, np.zeros(6), np.zeros(18))
     poles = np.sort_complex(np.linalg.eigvals(linear.A))
     natural = np.sqrt((B * w ** 2 + K) / B)
@@ -110,7 +110,7 @@ def test_sliding_mode_reaches_the_layer_at_the_rate_k_over_b():
                        inputs=0, outputs=names, name="at_rest")
     loop = ct.interconnect(
         [at_rest, smc, sign, motor_on_fixed_link(B, K)], inplist=[],
-        outlist=signals("S"))
+        outlist=signals("S"), ignore_outputs=signals("dS"))
     theta0 = np.array([1e-3, -2e-3, 1.5e-3])
     S0 = beta * theta0
     reach = B * (np.abs(S0) - phi) / gain
