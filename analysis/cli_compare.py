@@ -17,7 +17,8 @@ def _names(text):
 
 def _cmd_compare(args):
     from flexforce.diagrams.scenario import load_scenario
-    from .compare import (CONDITIONS, CONTROLLERS, check_names, compare)
+    from .compare import check_names, compare
+    from .compare_names import CONDITIONS, CONTROLLERS
     if args.list:
         print("controllers:")
         for name, text in CONTROLLERS.items():

@@ -1,7 +1,8 @@
 """Names of the controllers and conditions that ``flexforce compare`` knows.
 
-A module of its own, holding no code, so that the command line can offer
-them without importing the simulation (:mod:`.compare` implements them).
+A module of its own, holding only these tables, so that the command line
+can offer them without importing the simulation (:mod:`.compare`
+implements them).
 """
 
 __all__ = ["CONTROLLERS", "CONDITIONS", "REALISTIC", "DEFAULT_CONTROLLERS",
