@@ -46,15 +46,23 @@ def positive_float(text):
 
 
 def _cmd_run(args):
-    from flexforce.diagrams.scenario import load_scenario
-    from .run import run_scenario
-    scenario = load_scenario(args.scenario)
-    out = Path(args.out) if args.out else (
-        DEFAULT_OUT if args.scenario is None
-        else Path("flexforce-out") / Path(args.scenario).stem)
-    result, metrics = run_scenario(scenario, out, horizon=args.horizon,
-                                   engine=args.engine,
-                                   progress=not args.quiet)
+    from .engine.helpers import started_helpers, wait_for_prefetch
+    # Started before the heavy imports, so that on a first run a helper
+    # has compiled the IKM path check's kernels by the time the diagram is
+    # built (python-control's engine compiles nothing).
+    with started_helpers(0 if args.engine == "python-control" else None,
+                         prefetch=["flexforce.blocks.robot:POSE_FUNCTIONS"],
+                         imports=["flexforce.diagrams.hybrid"]):
+        from flexforce.diagrams.scenario import load_scenario
+        from .run import run_scenario
+        scenario = load_scenario(args.scenario)
+        wait_for_prefetch()
+        out = Path(args.out) if args.out else (
+            DEFAULT_OUT if args.scenario is None
+            else Path("flexforce-out") / Path(args.scenario).stem)
+        result, metrics = run_scenario(scenario, out, horizon=args.horizon,
+                                       engine=args.engine,
+                                       progress=not args.quiet)
     keys = ("force_error_rms_N_pre", "force_error_rms_N_post",
             "force_recovery_s", "position_error_rms_m", "convergence_s",
             "flex_max_rad", "wall_time_s")

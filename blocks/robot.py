@@ -951,6 +951,16 @@ signature the function calls it with (it hands the loop writable
 C-contiguous copies), so that a helper process can compile it ahead of
 use: these three make the task's initial state."""
 
+POSE_FUNCTIONS = {
+    "inverse_kinematics": (inverse_kinematics_pose,
+                           f"({_VECTOR}, {_VECTOR}, boolean, boolean)"),
+    "wrist_jacobian": (wrist_jacobian_pose, f"({_VECTOR}, {_VECTOR})"),
+}
+"""The per-pose kernels that building an IKM block runs (its path check),
+each with the one numba signature it is called with there and in the
+IKM's kernel, so that a helper process can compile them while the
+builder of a diagram is still importing (``flexforce run`` does)."""
+
 
 def _payload_array(payload, shape):
     values = np.asarray(payload, dtype=float)

@@ -780,6 +780,15 @@ def test_cached_loop_loads_its_kernels_first(linear):
     assert float(value) == reference.outputs[0, -1]
 
 
+def test_a_cached_diagram_stops_the_helpers_started_ahead(linear):
+    from flexforce.analysis.engine import helpers
+    diagram, _ = linear
+    helpers.start_helpers(helpers=1)
+    [(process, _, _)] = helpers._WAITING
+    assert compile_diagram(diagram, announce=False).from_cache
+    assert helpers._WAITING == [] and process.wait(timeout=60) != 0
+
+
 def test_simulate_compiled_returns_the_analysis_result(pid_wall):
     """The adapter behind analysis.simulate.simulate(engine="compiled")."""
     from types import SimpleNamespace

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from flexforce.analysis.cli import main
+from flexforce.analysis.engine import helpers
 from flexforce.diagrams.scenario import (ScenarioError, default_scenario,
                                          load_scenario, scenario_from_dict)
 from flexforce.diagrams.toml_io import tomllib
@@ -74,6 +75,8 @@ def test_cli_reports_a_bad_file_in_one_line_with_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err == ("flexforce: error: controller.stc.alpha: must be > 0, "
                    "got -3")
+    # The compile helper it started ahead is stopped.
+    assert helpers._WAITING == []
 
 
 def test_cli_reports_a_missing_file_and_bad_toml(tmp_path, capsys):

@@ -63,8 +63,11 @@ Compilation takes tens of seconds the first time: numba compiles every
 kernel (when its own cache is empty), then LLVM optimises them once more
 inside the fused loop; a cached diagram loads in well under a second.
 Helper processes, one per further CPU, compile some of the kernels
-meanwhile, then, while the fused loop compiles, the functions the caller
-runs next, such as a task's initial state (:mod:`.parallel`). The
+meanwhile, each process those that call the same functions, then, while
+the fused loop compiles, the functions the caller runs next, such as a
+task's initial state (:mod:`.parallel`); ``flexforce run`` starts them
+before its own imports, to compile what building the diagram needs
+(:mod:`.helpers`). The
 ``flexforce`` command compiles at LLVM level 1 (``NUMBA_OPT=1`` unless
 set), which on the paper's diagram shortened a first, uncached
 compilation by about a tenth (31.5 s to 28.3 s) and left the run's speed
@@ -74,8 +77,8 @@ NUMBA_OPT is set.
 The subpackage follows those steps: :mod:`.graph` reads the diagram
 (blocks, evaluation order, checks), :mod:`.codegen` writes and caches the
 fused loop, :mod:`.compiled` compiles and runs it (one member or a batch),
-:mod:`.parallel` shares the kernels' first compilation with helper
-processes, :mod:`.results` holds what a run returns and :mod:`.stability`
+:mod:`.parallel` shares the kernels' first compilation with the helper
+processes of :mod:`.helpers`, :mod:`.results` holds what a run returns and :mod:`.stability`
 RK4's stability about a state.
 
 Examples
@@ -86,12 +89,30 @@ Examples
 >>> result.output("tau[0]", member=1)                       # doctest: +SKIP
 """
 
-from .codegen import cache_directory
-from .compiled import (DEFAULT_DT, DEFAULT_STATE_BOUND, CompiledDiagram,
-                       compile_diagram, simulate, simulate_compiled)
-from .results import SimulationResult
-from .stability import StabilityReport
+import importlib
 
-__all__ = ["compile_diagram", "simulate", "simulate_compiled",
-           "CompiledDiagram", "SimulationResult", "StabilityReport",
-           "cache_directory", "DEFAULT_DT", "DEFAULT_STATE_BOUND"]
+# Where each public name lives. They are imported on first use, so that
+# importing a submodule alone (:mod:`.parallel`, which ``flexforce run``
+# starts its helpers with before anything else) does not import
+# python-control and the rest of the engine.
+_PUBLIC = {"compile_diagram": "compiled", "simulate": "compiled",
+           "simulate_compiled": "compiled", "CompiledDiagram": "compiled",
+           "DEFAULT_DT": "compiled", "DEFAULT_STATE_BOUND": "compiled",
+           "SimulationResult": "results", "StabilityReport": "stability",
+           "cache_directory": "codegen"}
+
+__all__ = list(_PUBLIC)
+
+
+def __getattr__(name):
+    if name not in _PUBLIC:
+        raise AttributeError(f"module {__name__!r} has no attribute "
+                             f"{name!r}")
+    value = getattr(importlib.import_module(f".{_PUBLIC[name]}", __name__),
+                    name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_PUBLIC))

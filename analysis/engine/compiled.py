@@ -14,6 +14,7 @@ import numpy as np
 from .codegen import REPORT_SIZE, cache_directory, generate_source, load_module
 from .graph import (blocks_of, check_block, csr, evaluation_order,
                     source_digests)
+from .helpers import stop_helpers
 from .parallel import SIGNATURE, compile_kernels
 from .results import SimulationResult
 from .stability import StabilityReport, rk4_factor, rk4_step_limit
@@ -76,6 +77,8 @@ def compile_diagram(system, *, cache_dir=None, announce=True, helpers=None,
         source, cache_dir or cache_directory(), announce,
         check=lambda: (compile_kernels(kernels, helpers, prefetch),
                        [check_block(block) for block in blocks]))
+    # Helpers started ahead of a compilation that the cache made needless.
+    stop_helpers()
     compiled = CompiledDiagram(system, blocks, groups, loops, module, source)
     if not in_process:
         # The kernels' own machine code first, then the loop's: the loop's

@@ -6,46 +6,215 @@ machine code goes to numba's on-disk cache (``cache=True``), which other
 processes read, so helper processes can compile some of them meanwhile:
 this process and its helpers take the kernels one at a time from a shared
 list, each claiming a kernel by creating a file named after its index
-(``O_EXCL``, so that exactly one process compiles it), this process from
-the front and each helper from its own place in the list; this process
-then loads the helpers' kernels from numba's cache, waiting only until
-each of them has written ``INDEX.done``. A helper that fails only leaves
-its kernels to this process, which compiles whatever it cannot load.
+(``O_EXCL``, so that exactly one process compiles it); this process then
+loads the helpers' kernels from numba's cache, waiting only until each of
+them has written ``INDEX.done``. A helper that fails only leaves its
+kernels to this process, which compiles whatever it cannot load.
+
+Each process first takes the kernels :func:`work_orders` gives it, then
+the others' from the end of their lists. A process compiles for itself
+every jitted function its kernels call (numba links their code into each
+caller), so the orders keep kernels that call the same functions in one
+process, largest first, and balance the processes by an estimate of the
+compile time from the size of the functions' bytecode.
 
 The helpers then go on to a prefetch list, functions the caller runs
 after the compilation (a task's initial state), while this process
 compiles the fused loop; without one, they stop with the kernels.
+
+A program that is about to build and compile a diagram can start the
+helpers first (:func:`.helpers.start_helpers`, as ``flexforce run``
+does): they
+then compile the functions that building the diagram needs (the IKM's
+path check) and import the block modules while this process imports
+python-control and builds the diagram, and :func:`compile_kernels` gives
+them their share as soon as it is called.
 """
 
 from __future__ import annotations
 
 import atexit
-import importlib
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
+import types as pytypes
 import warnings
 
-import numba
+import numpy as np
 from numba import types
 from numba.core import sigutils
+from numba.core.registry import CPUDispatcher
+
+from .helpers import (HELPER_TIMEOUT, assign, default_helpers, resolve,
+                      start_helper, stop_helpers, take_started)
 
 SIGNATURE = (types.float64, types.float64[::1], types.float64[::1],
              types.float64[::1])
 """The types a kernel ``f(t, x, u, params)`` is called with."""
 
-MAX_HELPERS = 3
-"""At most this many helper processes. Each first imports numba and
-python-control (about 2 s) and compiles for itself the functions that its
-kernels share with others', while the paper's diagram has 14 kernels, the
-largest a quarter of their compilation; one helper (on 2 CPUs) is what has
-been measured."""
+COMPILE_COST = (0.15, 7e-4)
+"""Estimated compile time of a jitted function: a fixed part and a part
+per byte of its bytecode (its nested functions included), in seconds of
+the AMD EPYC of the README's Speed section, where a least-squares fit to
+the 54 functions of the paper's diagram leaves 0.15 s rms (mean 0.42 s).
+Only the ratios, among these and to :data:`HELPER_START_COST`, matter:
+they balance the work orders."""
 
-HELPER_TIMEOUT = 600.0
-"""Seconds to wait for the helpers before compiling their share here."""
+
+def _code_objects(code):
+    yield code
+    for constant in code.co_consts:
+        if isinstance(constant, pytypes.CodeType):
+            yield from _code_objects(constant)
+
+
+def callees(function):
+    """The jitted functions `function` refers to by a global name.
+
+    Parameters
+    ----------
+    function : numba dispatcher
+
+    Returns
+    -------
+    list of numba dispatchers
+        In order of first mention, nested functions included.
+    """
+    found = {}
+    namespace = function.py_func.__globals__
+    for code in _code_objects(function.py_func.__code__):
+        for name in code.co_names:
+            value = namespace.get(name)
+            if isinstance(value, CPUDispatcher):
+                found.setdefault(id(value), value)
+    return list(found.values())
+
+
+def _closure(function, memo):
+    """Ids of `function` and every jitted function it calls, transitively,
+    each with its estimated compile time; 0 for one already compiled in
+    this process (the helpers load it from numba's cache)."""
+    key = id(function)
+    if key not in memo:
+        memo[key] = {}    # a placeholder that ends recursion in a cycle
+        size = sum(len(code.co_code) for code in
+                   _code_objects(function.py_func.__code__))
+        cost = {key: 0.0 if function.overloads else
+                COMPILE_COST[0] + COMPILE_COST[1] * size}
+        for callee in callees(function):
+            cost.update(_closure(callee, memo))
+        memo[key] = cost
+    return memo[key]
+
+
+HELPER_START_COST = 3.0
+"""Estimated time from starting a helper to its first compile (importing
+numba, python-control and the block modules), in the units of
+:data:`COMPILE_COST`: 2.9 to 3.4 s measured there."""
+
+EXHAUSTIVE_KERNELS = 16
+"""Between two processes, up to this many kernels are split by trying
+every split (2^16 of them: some 30 ms with numpy)."""
+
+
+def work_orders(kernels, workers, pinned=(), delays=None):
+    """Which kernels each of `workers` processes compiles first, in order.
+
+    A process's work is the estimated compile time of its kernels and of
+    every function they call, each counted once, after its start delay.
+    The orders minimise the end of the last process's work, then the
+    total: between two processes by trying every split, among more by a
+    greedy assignment (largest kernel first, to the process whose work
+    would end earliest with it) improved by moving single kernels.
+
+    Parameters
+    ----------
+    kernels : list of numba dispatchers
+    workers : int
+        Processes, this one first.
+    pinned : collection of int, optional
+        Indices of kernels that only the first process can compile.
+    delays : list of float, optional
+        When each process starts, in the units of :data:`COMPILE_COST`;
+        all at once by default.
+
+    Returns
+    -------
+    list of list of int
+        Indices into `kernels`, one list per process, largest first.
+    """
+    memo = {}
+    closures = [_closure(kernel, memo) for kernel in kernels]
+    sizes = [sum(closure.values()) for closure in closures]
+    delays = np.asarray(delays if delays is not None else [0.0] * workers,
+                        dtype=float)
+    # Each function: its cost, and a bit per kernel that calls it.
+    functions = {}
+    for index, closure in enumerate(closures):
+        for key, cost in closure.items():
+            functions[key] = (cost, functions.get(key, (0, 0))[1] | 1 << index)
+    costs = np.array([cost for cost, _ in functions.values()])
+    callers = np.array([mask for _, mask in functions.values()], dtype=object)
+    everything = (1 << len(kernels)) - 1
+    pinned_mask = sum(1 << index for index in pinned)
+
+    def work(members):
+        mask = sum(1 << index for index in members)
+        return float(costs[(callers & mask) != 0].sum())
+
+    if workers == 2 and len(kernels) <= EXHAUSTIVE_KERNELS:
+        theirs = np.arange(everything + 1, dtype=np.int64)
+        theirs = theirs[(theirs & pinned_mask) == 0]
+        bits = callers.astype(np.int64)[None, :]
+        ends = np.stack([
+            delays[0] + (((everything ^ theirs)[:, None] & bits) != 0) @ costs,
+            delays[1] + ((theirs[:, None] & bits) != 0) @ costs])
+        best = int(theirs[np.lexsort((ends.sum(axis=0),
+                                      ends.max(axis=0)))[0]])
+        groups = [{i for i in range(len(kernels)) if not best >> i & 1},
+                  {i for i in range(len(kernels)) if best >> i & 1}]
+    else:
+        groups = _greedy_groups(sizes, workers, pinned, delays, work)
+    return [sorted(group, key=lambda i: (-sizes[i], i)) for group in groups]
+
+
+def _greedy_groups(sizes, workers, pinned, delays, work):
+    def score(groups):
+        ends = [delay + work(group) for delay, group in zip(delays, groups)]
+        return max(ends), sum(ends)
+
+    groups = [set() for _ in range(workers)]
+    for index in sorted(range(len(sizes)), key=lambda i: -sizes[i]):
+        chosen = 0 if index in pinned else min(
+            range(workers), key=lambda w: (
+                delays[w] + work(groups[w] | {index}), w))
+        groups[chosen].add(index)
+    best = score(groups)
+    improved = True
+    while improved:
+        improved = False
+        for index in set(range(len(sizes))) - set(pinned):
+            owner = next(w for w in range(workers) if index in groups[w])
+            for target in set(range(workers)) - {owner}:
+                groups[owner].discard(index)
+                groups[target].add(index)
+                trial = score(groups)
+                if trial < best:
+                    best, owner, improved = trial, target, True
+                else:
+                    groups[target].discard(index)
+                    groups[owner].add(index)
+    return groups
+
+
+def _sequence(orders, worker):
+    """Every kernel index in the order `worker` tries to claim them: its
+    own, then the others' from the end of their lists."""
+    theirs = [index for number, order in enumerate(orders)
+              if number != worker for index in reversed(order)]
+    return orders[worker] + theirs
 
 
 def _claim(claims, index, owner):
@@ -76,34 +245,6 @@ def _references(kernels):
     return references
 
 
-def _cpus():
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
-
-
-def default_helpers():
-    """Helper processes used by default.
-
-    ``$FLEXFORCE_COMPILE_HELPERS`` if set (0 turns them off, for instance
-    where processes are counted), else one per further CPU, up to
-    :data:`MAX_HELPERS`.
-
-    Raises
-    ------
-    ValueError
-        If ``$FLEXFORCE_COMPILE_HELPERS`` is not a whole number >= 0.
-    """
-    chosen = os.environ.get("FLEXFORCE_COMPILE_HELPERS", "").strip()
-    if chosen:
-        if not chosen.isdigit():
-            raise ValueError(
-                f"FLEXFORCE_COMPILE_HELPERS: {chosen!r} is not a whole "
-                f"number >= 0 (the helper processes compiling kernels)")
-        return int(chosen)
-    return max(0, min(_cpus() - 1, MAX_HELPERS))
-
-
 def compile_kernels(kernels, helpers=None, prefetch=()):
     """Compile `kernels` for :data:`SIGNATURE`, sharing them with helpers.
 
@@ -112,9 +253,11 @@ def compile_kernels(kernels, helpers=None, prefetch=()):
     kernels : list of numba dispatchers
         Compiled with ``cache=True``; duplicates are compiled once.
     helpers : int, optional
-        Helper processes to start; :func:`default_helpers` by default. With
-        0, or when every kernel is already compiled in this process, the
-        kernels compile here alone.
+        Helper processes to use: those :func:`.helpers.start_helpers`
+        started, then
+        new ones; :func:`default_helpers` by default. With 0, or when
+        every kernel is already compiled in this process, the kernels
+        compile here alone.
     prefetch : sequence of (dispatcher, str), optional
         Further functions (``cache=True``), each with a numba signature
         string, that the helpers compile into numba's cache after the
@@ -137,6 +280,7 @@ def compile_kernels(kernels, helpers=None, prefetch=()):
     references = _references(pending)
     if helpers <= 0 or not sys.executable or all(
             reference is None for reference in references):
+        stop_helpers()
         for kernel in pending:
             kernel.compile(SIGNATURE)
         return 0
@@ -144,16 +288,27 @@ def compile_kernels(kernels, helpers=None, prefetch=()):
              in zip(_references([f for f, _ in prefetch]), prefetch)
              if reference and sigutils.normalize_signature(signature)[0]
              not in function.overloads]
-    claims = tempfile.mkdtemp(prefix="flexforce-claims-")
-    processes = []
+    started = take_started(helpers)
+    claims = started[0][1] if started else tempfile.mkdtemp(
+        prefix="flexforce-claims-")
+    # A started helper that has imported its modules starts at once.
+    delays = [0.0] + [0.0 if ready else HELPER_START_COST
+                      for _, _, ready in started]
+    delays += [HELPER_START_COST] * (helpers - len(started))
+    orders = work_orders(
+        pending, helpers + 1,
+        pinned={i for i, reference in enumerate(references)
+                if reference is None},
+        delays=delays)
+    processes = [process for process, _, _ in started]
     try:
-        for h in range(helpers):
-            processes.append(_start_helper(
-                claims, h, len(pending) * (h + 1) // (helpers + 1),
-                references, later))
-        for index, kernel in enumerate(pending):
+        for number in range(len(started), helpers):
+            processes.append(start_helper(claims, number, [], []))
+        for number, process in enumerate(processes):
+            assign(process, _sequence(orders, number + 1), references, later)
+        for index in _sequence(orders, 0):
             if references[index] is None or _claim(claims, index, "main"):
-                kernel.compile(SIGNATURE)
+                pending[index].compile(SIGNATURE)
         theirs = [i for i, reference in enumerate(references)
                   if reference and _owner(claims, i) != "main"]
         _wait(claims, theirs, processes)
@@ -184,20 +339,6 @@ def _reap():
 
 
 atexit.register(_reap)
-
-
-def _start_helper(claims, number, start, references, later):
-    path = [os.path.abspath(p) if p else os.getcwd() for p in sys.path]
-    environment = dict(os.environ, PYTHONPATH=os.pathsep.join(path),
-                       NUMBA_OPT=str(int(numba.config.OPT)))
-    if numba.config.CACHE_DIR:
-        environment["NUMBA_CACHE_DIR"] = numba.config.CACHE_DIR
-    with open(os.path.join(claims, f"helper-{number}.log"), "w") as log:
-        return subprocess.Popen(
-            [sys.executable, "-c", _HELPER_COMMAND, claims, str(start),
-             *[reference or "" for reference in references], _THEN, *later],
-            env=environment, stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL, stderr=log)
 
 
 def _wait(claims, theirs, processes):
@@ -235,33 +376,26 @@ def _wait(claims, theirs, processes):
             RuntimeWarning, stacklevel=3)
 
 
-_THEN = "--then"
-
-_HELPER_COMMAND = ("import sys; from flexforce.analysis.engine.parallel "
-                   "import helper; sys.exit(helper(*sys.argv[1:]))")
-
-
-def _resolve(reference):
-    module, _, name = reference.partition(":")
-    function = importlib.import_module(module)
-    for part in name.split("."):
-        function = getattr(function, part)
-    return function
+def compile_signature(function, signature):
+    # As a tuple of types: numba's cache keys on what compile() gets, and
+    # a call from Python asks for the tuple.
+    function.compile(tuple(sigutils.normalize_signature(signature)[0]))
 
 
-def helper(claims, start, *arguments):
+def helper(claims, order, references, later=()):
     """A helper process's work: the unclaimed kernels, then the prefetch.
 
     Parameters
     ----------
     claims : str
         The directory of claim files.
-    start : str or int
-        Index of the kernel to begin at; the helper wraps around.
-    *arguments : str
-        ``module:qualname`` of every kernel (``""`` for one to leave),
-        then ``--then`` and ``module:qualname|signature`` of each function
-        to compile afterwards.
+    order : list of int
+        Indices of the kernels, in the order to try them.
+    references : list of str
+        ``module:qualname`` of every kernel (``""`` for one to leave).
+    later : list of str, optional
+        ``module:qualname|signature`` of each function to compile
+        afterwards.
 
     Returns
     -------
@@ -269,18 +403,12 @@ def helper(claims, start, *arguments):
         The exit status: 0, as failures are written to the ``.done`` files
         of their kernels (and a failed prefetch is left to the caller).
     """
-    arguments = list(arguments)
-    split = arguments.index(_THEN) if _THEN in arguments else len(arguments)
-    references, later = arguments[:split], arguments[split + 1:]
-    start = int(start)
-    count = len(references)
-    for offset in range(count):
-        index = (start + offset) % count
+    for index in order:
         if not references[index] or not _claim(claims, index, "helper"):
             continue
         error = ""
         try:
-            _resolve(references[index]).compile(SIGNATURE)
+            resolve(references[index]).compile(SIGNATURE)
         except Exception as failure:
             error = f"{references[index]}: {type(failure).__name__}: {failure}"
         partial = os.path.join(claims, f"{index}.partial")
@@ -292,10 +420,7 @@ def helper(claims, start, *arguments):
             continue
         reference, _, signature = item.partition("|")
         try:
-            # As a tuple of types: numba's cache keys on what compile()
-            # gets, and a call from Python asks for the tuple.
-            _resolve(reference).compile(
-                tuple(sigutils.normalize_signature(signature)[0]))
+            compile_signature(resolve(reference), signature)
         except Exception:
             pass    # the caller compiles it when it needs it
     return 0
