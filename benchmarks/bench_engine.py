@@ -26,9 +26,11 @@ On one diagram it measures, from one run:
   ``--first-launches`` times with empty caches (4 by default: one such
   launch varies by a few seconds with the machine's load) with the helper
   processes that compile kernels meanwhile and as many times without
-  them (in pairs, each of the two going first in turn), and three times
-  with the caches filled. The compilations use the command line's LLVM
-  level (NUMBA_OPT=1 unless set).
+  them (in pairs, each of the two going first in turn), and four times
+  each with the caches filled (where the helper, started at launch,
+  only competes for the CPU until the cached diagram stops it). The
+  compilations use the command line's LLVM level (NUMBA_OPT=1 unless
+  set).
 
 Comparisons are made over the same window because the cost per simulated
 second changes along the task.
@@ -60,7 +62,7 @@ import numpy as np
 from numba import config as numba_config, njit
 
 from flexforce.analysis.engine import compile_diagram
-from flexforce.analysis.engine.parallel import default_helpers
+from flexforce.analysis.engine.helpers import default_helpers
 
 SOLVERS = ("RK45", "LSODA", "BDF", "Radau")
 TESTS = Path(__file__).resolve().parent.parent / "tests"
@@ -285,7 +287,15 @@ def main():
         if args.case != "paper":
             # `flexforce run` runs the paper's task: fill the caches first.
             run_launch(env, Path(fresh) / "run")
-        launches = [run_launch(env, Path(fresh) / "run") for _ in range(3)]
+        # With and without the helper, which a cached launch stops once
+        # the diagram is built, in turn.
+        launches = {"default": [], "0": []}
+        for _ in range(4):
+            for helpers in launches:
+                launch_env = dict(env) if helpers == "default" else dict(
+                    env, FLEXFORCE_COMPILE_HELPERS=helpers)
+                launches[helpers].append(
+                    run_launch(launch_env, Path(fresh) / "run"))
     first_launches = {"default": [], "0": []}
     for launch in range(args.first_launches):
         # In turn first and second, as the machine's speed drifts.
@@ -414,8 +424,11 @@ def main():
               f"{np.mean(with_helpers) / np.mean(alone):.2f} (means)")
     else:
         print("    not measured (--first-launches 0)")
-    print(f"  the same, cached: {', '.join(f'{t:.2f}' for t in launches)} s "
-          f"(target < 3 s)")
+    print(f"  the same, cached (target < 3 s): with the helper "
+          f"{', '.join(f'{t:.2f}' for t in launches['default'])} s, "
+          f"without {', '.join(f'{t:.2f}' for t in launches['0'])} s; "
+          f"with / without "
+          f"{np.mean(launches['default']) / np.mean(launches['0']):.2f}")
 
 
 if __name__ == "__main__":
