@@ -78,8 +78,8 @@ The subpackage follows those steps: :mod:`.graph` reads the diagram
 (blocks, evaluation order, checks), :mod:`.codegen` writes and caches the
 fused loop, :mod:`.compiled` compiles and runs it (one member or a batch),
 :mod:`.parallel` shares the kernels' first compilation with the helper
-processes of :mod:`.helpers`, :mod:`.results` holds what a run returns and :mod:`.stability`
-RK4's stability about a state.
+processes of :mod:`.helpers`, :mod:`.results` holds what a run returns
+and :mod:`.stability` RK4's stability about a state.
 
 Examples
 --------

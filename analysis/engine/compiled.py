@@ -47,7 +47,7 @@ def compile_diagram(system, *, cache_dir=None, announce=True, helpers=None,
     helpers : int, optional
         Helper processes that compile some of the kernels meanwhile on a
         first use (:mod:`.parallel`); one per further CPU, at most
-        :data:`~.parallel.MAX_HELPERS`, by default, and 0 to compile
+        :data:`~.helpers.MAX_HELPERS`, by default, and 0 to compile
         them in this process only.
     prefetch : sequence of (dispatcher, str), optional
         Functions, with a numba signature each, that the helpers compile

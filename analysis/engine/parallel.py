@@ -202,10 +202,10 @@ def _greedy_groups(sizes, workers, pinned, delays, work):
                 groups[target].add(index)
                 trial = score(groups)
                 if trial < best:
-                    best, owner, improved = trial, target, True
-                else:
-                    groups[target].discard(index)
-                    groups[owner].add(index)
+                    best, improved = trial, True
+                    break
+                groups[target].discard(index)
+                groups[owner].add(index)
     return groups
 
 
@@ -254,10 +254,9 @@ def compile_kernels(kernels, helpers=None, prefetch=()):
         Compiled with ``cache=True``; duplicates are compiled once.
     helpers : int, optional
         Helper processes to use: those :func:`.helpers.start_helpers`
-        started, then
-        new ones; :func:`default_helpers` by default. With 0, or when
-        every kernel is already compiled in this process, the kernels
-        compile here alone.
+        started, then new ones; :func:`~.helpers.default_helpers` by
+        default. With 0, or when every kernel is already compiled in this
+        process, the kernels compile here alone.
     prefetch : sequence of (dispatcher, str), optional
         Further functions (``cache=True``), each with a numba signature
         string, that the helpers compile into numba's cache after the
@@ -345,8 +344,9 @@ def _wait(claims, theirs, processes):
     """Wait until the helpers have finished the kernels they claimed.
 
     A helper writes ``INDEX.done`` after each kernel, holding the error if
-    it failed; a helper that exits, or overruns :data:`HELPER_TIMEOUT`,
-    leaves the rest to this process. Failures are warned about.
+    it failed; a helper that exits, or overruns
+    :data:`~.helpers.HELPER_TIMEOUT`, leaves the rest to this process.
+    Failures are warned about.
     """
     deadline = time.monotonic() + HELPER_TIMEOUT
     done = [os.path.join(claims, f"{i}.done") for i in theirs]

@@ -45,7 +45,7 @@ def rk4_factor(z):
 
 
 def rk4_step_limit(eigenvalue):
-    """Largest h with |R(eigenvalue h)| <= 1 (eigenvalue with Re <= 0)."""
+    """Largest h with ``|R(eigenvalue h)| <= 1`` (eigenvalue with Re <= 0)."""
     size = abs(eigenvalue)
     if size == 0.0:
         return np.inf
