@@ -78,20 +78,26 @@ UNLISTED = textwrap.dedent("""
 """)
 
 
-def run_script(tmp_path, mode):
-    module = tmp_path / "unlisted.py"
-    module.write_text(UNLISTED)
+def run_in_new_process(tmp_path, script, *arguments):
+    """Run `script` in a new interpreter with its own numba cache and
+    temporary directory; what it prints, read as JSON."""
     temporary = tmp_path / "tmp"
-    temporary.mkdir()
+    temporary.mkdir(exist_ok=True)
     environment = dict(
         os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"),
         TMPDIR=str(temporary),
         PYTHONPATH=os.pathsep.join([str(TESTS), *sys.path]))
-    done = subprocess.run([sys.executable, "-c", SCRIPT, str(module), mode],
+    done = subprocess.run([sys.executable, "-c", script, *arguments],
                           env=environment, capture_output=True, text=True,
                           timeout=300)
     assert done.returncode == 0, done.stderr
     return json.loads(done.stdout)
+
+
+def run_script(tmp_path, mode):
+    module = tmp_path / "unlisted.py"
+    module.write_text(UNLISTED)
+    return run_in_new_process(tmp_path, SCRIPT, str(module), mode)
 
 
 def test_helper_compiles_the_kernels_this_process_then_loads(tmp_path):
@@ -286,19 +292,8 @@ AHEAD = textwrap.dedent("""
 """)
 
 
-def run_ahead(tmp_path, mode):
-    environment = dict(
-        os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"),
-        PYTHONPATH=os.pathsep.join([str(TESTS), *sys.path]))
-    done = subprocess.run([sys.executable, "-c", AHEAD, mode],
-                          env=environment, capture_output=True, text=True,
-                          timeout=300)
-    assert done.returncode == 0, done.stderr
-    return json.loads(done.stdout)
-
-
 def test_a_helper_started_ahead_prefetches_then_takes_its_share(tmp_path):
-    report = run_ahead(tmp_path, "compile")
+    report = run_in_new_process(tmp_path, AHEAD, "compile")
     assert report["started"] == 1
     assert report["prefetched"]
     assert report["doubled"] == [2.0, 4.0]
@@ -310,10 +305,10 @@ def test_a_helper_started_ahead_prefetches_then_takes_its_share(tmp_path):
 
 
 def test_a_cached_prefetch_skips_the_helpers_imports(tmp_path):
-    first = run_ahead(tmp_path, "probe")
+    first = run_in_new_process(tmp_path, AHEAD, "probe")
     assert first["prefetched"] and first["imported"]
     assert first["doubled_from_cache"] == 1
-    again = run_ahead(tmp_path, "probe")
+    again = run_in_new_process(tmp_path, AHEAD, "probe")
     assert again["prefetched"] and not again["imported"]
     assert again["helper_status"] == 0
 
