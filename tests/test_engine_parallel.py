@@ -335,3 +335,26 @@ def test_helper_main_prefetches_marks_and_ends_without_work(tmp_path,
     assert sorted(os.listdir(tmp_path)) == ["prefetched", "ready-0"]
     assert parallel_kernels.doubled.signatures == [
         (numba.types.float64[::1],)]
+
+
+POSE_CHECK = textwrap.dedent("""
+    import json
+    from numba.core import sigutils
+    from flexforce.blocks.robot import POSE_FUNCTIONS
+    from flexforce.diagrams.hybrid import hybrid_force_position
+    from flexforce.diagrams.scenario import default_scenario
+
+    hybrid_force_position(default_scenario())
+    print(json.dumps({
+        name: function.signatures == [
+            tuple(sigutils.normalize_signature(signature)[0])]
+        for name, (function, signature) in POSE_FUNCTIONS.items()}))
+""")
+
+
+def test_the_pose_functions_are_what_building_the_diagram_compiles(
+        tmp_path):
+    """flexforce run's helper compiles them while the command imports, so
+    their table must hold the signatures the IKM's path check needs."""
+    assert run_in_new_process(tmp_path, POSE_CHECK) == {
+        "inverse_kinematics": True, "wrist_jacobian": True}

@@ -92,9 +92,9 @@ Examples
 import importlib
 
 # Where each public name lives. They are imported on first use, so that
-# importing a submodule alone (:mod:`.parallel`, which ``flexforce run``
-# starts its helpers with before anything else) does not import
-# python-control and the rest of the engine.
+# importing a submodule alone (engine.helpers, with which flexforce run
+# starts its helper before anything else) does not import python-control
+# and the rest of the engine.
 _PUBLIC = {"compile_diagram": "compiled", "simulate": "compiled",
            "simulate_compiled": "compiled", "CompiledDiagram": "compiled",
            "DEFAULT_DT": "compiled", "DEFAULT_STATE_BOUND": "compiled",
