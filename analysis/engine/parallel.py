@@ -24,11 +24,10 @@ compiles the fused loop; without one, they stop with the kernels.
 
 A program that is about to build and compile a diagram can start the
 helpers first (:func:`.helpers.start_helpers`, as ``flexforce run``
-does): they
-then compile the functions that building the diagram needs (the IKM's
-path check) and import the block modules while this process imports
-python-control and builds the diagram, and :func:`compile_kernels` gives
-them their share as soon as it is called.
+does): they then compile the functions that building the diagram needs
+(the IKM's path check) and import the block modules while this process
+imports python-control and builds the diagram, and
+:func:`compile_kernels` gives them their share as soon as it is called.
 """
 
 from __future__ import annotations
@@ -112,7 +111,7 @@ def _closure(function, memo):
 HELPER_START_COST = 3.0
 """Estimated time from starting a helper to its first compile (importing
 numba, python-control and the block modules), in the units of
-:data:`COMPILE_COST`: 2.9 to 3.4 s measured there."""
+:data:`COMPILE_COST`: 3.0 to 3.7 s measured there."""
 
 EXHAUSTIVE_KERNELS = 16
 """Between two processes, up to this many kernels are split by trying
@@ -377,6 +376,8 @@ def _wait(claims, theirs, processes):
 
 
 def compile_signature(function, signature):
+    """Compile `function` for a numba signature string, or load it from
+    numba's cache."""
     # As a tuple of types: numba's cache keys on what compile() gets, and
     # a call from Python asks for the tuple.
     function.compile(tuple(sigutils.normalize_signature(signature)[0]))
