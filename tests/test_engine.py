@@ -784,7 +784,8 @@ def test_a_cached_diagram_stops_the_helpers_started_ahead(linear):
     from flexforce.analysis.engine import helpers
     diagram, _ = linear
     helpers.start_helpers(helpers=1)
-    [(process, _, _)] = helpers._WAITING
+    [started] = helpers._WAITING
+    process = started.process
     assert compile_diagram(diagram, announce=False).from_cache
     assert helpers._WAITING == [] and process.wait(timeout=60) != 0
 

@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
+import types
 from pathlib import Path
 
 import numba
@@ -262,7 +264,7 @@ AHEAD = textwrap.dedent("""
 
     started = helpers.start_helpers(prefetch=["parallel_kernels:PREFETCH"],
                                     imports=["parallel_kernels"], helpers=1)
-    process, claims, _ = helpers._WAITING[0]
+    process, claims = helpers._WAITING[0][:2]
     helpers.wait_for_prefetch()
     report = {"started": started,
               "prefetched": os.path.exists(os.path.join(claims,
@@ -313,14 +315,25 @@ def test_a_cached_prefetch_skips_the_helpers_imports(tmp_path):
     assert again["helper_status"] == 0
 
 
-def test_stopping_started_helpers_kills_them_and_cleans_up():
+def test_stopping_started_helpers_kills_them_and_cleans_up(monkeypatch):
     with helpers.started_helpers(1):
-        [(process, claims, _)] = helpers._WAITING
+        [(process, claims, _, _)] = helpers._WAITING
         assert os.path.isdir(claims)
     assert helpers._WAITING == []
     assert process.poll() is not None
     assert not os.path.exists(claims)
     assert helpers.start_helpers(helpers=0) == 0 and helpers._WAITING == []
+    # Without a prefetch there is nothing to wait for: no polling.
+    def polled(seconds):
+        raise AssertionError("wait_for_prefetch polled")
+
+    monkeypatch.setattr(helpers, "time", types.SimpleNamespace(
+        monotonic=time.monotonic, sleep=polled))
+    with helpers.started_helpers(1):
+        helpers.wait_for_prefetch()
+        [(process, claims, _, _)] = helpers._WAITING
+        assert process.poll() is None
+        assert not os.path.exists(os.path.join(claims, "prefetched"))
     with pytest.raises(ValueError, match="helpers: -1 must be 0 or more"):
         helpers.start_helpers(helpers=-1)
 

@@ -19,6 +19,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import typing
 
 MAX_HELPERS = 3
 """At most this many helper processes. Each first imports numba and
@@ -30,8 +31,15 @@ been measured."""
 HELPER_TIMEOUT = 600.0
 """Seconds to wait for the helpers before compiling their share here."""
 
-# Helpers of start_helpers waiting for compile_kernels: (process, claims
-# directory, number).
+
+class _Started(typing.NamedTuple):
+    """A helper of start_helpers waiting for compile_kernels."""
+    process: subprocess.Popen
+    claims: str       # its claims directory
+    number: int
+    prefetching: bool
+
+
 _WAITING = []
 
 # Files a helper writes in its claims directory: after the prefetch, and
@@ -104,9 +112,10 @@ def start_helpers(prefetch=(), imports=(), helpers=None):
         return 0
     claims = tempfile.mkdtemp(prefix="flexforce-claims-") if helpers else ""
     for number in range(helpers):
-        _WAITING.append((start_helper(
-            claims, number, list(prefetch) if number == 0 else [],
-            list(imports)), claims, number))
+        mine = list(prefetch) if number == 0 else []
+        _WAITING.append(_Started(
+            start_helper(claims, number, mine, list(imports)), claims,
+            number, bool(mine)))
     return helpers
 
 
@@ -123,13 +132,14 @@ def started_helpers(helpers=None, prefetch=(), imports=()):
 
 def wait_for_prefetch():
     """Wait until the first helper of :func:`start_helpers` has compiled
-    its prefetch (or stopped, or :data:`HELPER_TIMEOUT` has passed)."""
-    if not _WAITING:
+    its prefetch (or stopped, or :data:`HELPER_TIMEOUT` has passed); at
+    once without a prefetch."""
+    if not _WAITING or not _WAITING[0].prefetching:
         return
-    process, claims, _ = _WAITING[0]
-    marker = os.path.join(claims, _PREFETCHED)
+    first = _WAITING[0]
+    marker = os.path.join(first.claims, _PREFETCHED)
     deadline = time.monotonic() + HELPER_TIMEOUT
-    while not os.path.exists(marker) and process.poll() is None \
+    while not os.path.exists(marker) and first.process.poll() is None \
             and time.monotonic() < deadline:
         time.sleep(0.01)
 
@@ -138,11 +148,11 @@ def stop_helpers():
     """Stop the helpers of :func:`start_helpers` that no
     :func:`~.parallel.compile_kernels` took."""
     while _WAITING:
-        process, claims, _ = _WAITING.pop()
-        if process.poll() is None:
-            process.kill()
-        process.wait()
-        shutil.rmtree(claims, ignore_errors=True)
+        started = _WAITING.pop()
+        if started.process.poll() is None:
+            started.process.kill()
+        started.process.wait()
+        shutil.rmtree(started.claims, ignore_errors=True)
 
 
 def take_started(count):
@@ -155,14 +165,14 @@ def take_started(count):
         Each helper, its claims directory (the same for all) and whether
         it has imported its modules (and waits for work).
     """
-    started = _WAITING[:count]
-    for process, _, _ in _WAITING[count:]:
-        process.kill()    # their claims directory is the started ones'
-        process.wait()
+    taken = _WAITING[:count]
+    for started in _WAITING[count:]:
+        started.process.kill()    # their claims directory is the taken's
+        started.process.wait()
     del _WAITING[:]
-    return [(process, claims, os.path.exists(
-        os.path.join(claims, f"{_READY}-{number}")))
-        for process, claims, number in started]
+    return [(started.process, started.claims, os.path.exists(
+        os.path.join(started.claims, f"{_READY}-{started.number}")))
+        for started in taken]
 
 
 atexit.register(stop_helpers)
