@@ -39,6 +39,12 @@ class _Started(typing.NamedTuple):
     number: int
     prefetching: bool
 
+    @property
+    def ready(self):
+        """Whether it has imported its modules and waits for work."""
+        return os.path.exists(os.path.join(self.claims,
+                                           f"{_READY}-{self.number}"))
+
 
 _WAITING = []
 
@@ -161,18 +167,16 @@ def take_started(count):
 
     Returns
     -------
-    list of (subprocess.Popen, str, bool)
-        Each helper, its claims directory (the same for all) and whether
-        it has imported its modules (and waits for work).
+    list of _Started
+        Each helper's process, claims directory (the same for all),
+        number and readiness.
     """
     taken = _WAITING[:count]
     for started in _WAITING[count:]:
         started.process.kill()    # their claims directory is the taken's
         started.process.wait()
     del _WAITING[:]
-    return [(started.process, started.claims, os.path.exists(
-        os.path.join(started.claims, f"{_READY}-{started.number}")))
-        for started in taken]
+    return taken
 
 
 atexit.register(stop_helpers)
@@ -223,10 +227,12 @@ def resolve(reference):
     return function
 
 
-def _mark(claims, name):
+def mark(claims, name, text=""):
+    """Write file `name` (holding `text`) in `claims` at once: another
+    process sees it whole or not at all."""
     partial = os.path.join(claims, f"{name}.partial")
-    with open(partial, "w"):
-        pass
+    with open(partial, "w") as file:
+        file.write(text)
     os.replace(partial, os.path.join(claims, name))
 
 
@@ -265,7 +271,7 @@ def helper_main(claims, number, setup):
         except Exception:
             compiled = True    # whoever needs it compiles it
     if setup["prefetch"]:
-        _mark(claims, _PREFETCHED)
+        mark(claims, _PREFETCHED)
     if compiled or not setup["prefetch"]:
         # A prefetch found in numba's cache tells of a diagram compiled
         # before: the imports would only take CPU from the caller's.
@@ -274,7 +280,7 @@ def helper_main(claims, number, setup):
                 importlib.import_module(module)
             except Exception:
                 pass    # the kernels of that module then report the error
-        _mark(claims, f"{_READY}-{number}")
+        mark(claims, f"{_READY}-{number}")
     line = sys.stdin.readline()
     if not line:
         return 0

@@ -46,8 +46,8 @@ from numba import types
 from numba.core import sigutils
 from numba.core.registry import CPUDispatcher
 
-from .helpers import (HELPER_TIMEOUT, assign, default_helpers, resolve,
-                      start_helper, stop_helpers, take_started)
+from .helpers import (HELPER_TIMEOUT, assign, default_helpers, mark,
+                      resolve, start_helper, stop_helpers, take_started)
 
 SIGNATURE = (types.float64, types.float64[::1], types.float64[::1],
              types.float64[::1])
@@ -287,18 +287,18 @@ def compile_kernels(kernels, helpers=None, prefetch=()):
              if reference and sigutils.normalize_signature(signature)[0]
              not in function.overloads]
     started = take_started(helpers)
-    claims = started[0][1] if started else tempfile.mkdtemp(
+    claims = started[0].claims if started else tempfile.mkdtemp(
         prefix="flexforce-claims-")
     # A started helper that has imported its modules starts at once.
-    delays = [0.0] + [0.0 if ready else HELPER_START_COST
-                      for _, _, ready in started]
+    delays = [0.0] + [0.0 if helper.ready else HELPER_START_COST
+                      for helper in started]
     delays += [HELPER_START_COST] * (helpers - len(started))
     orders = work_orders(
         pending, helpers + 1,
         pinned={i for i, reference in enumerate(references)
                 if reference is None},
         delays=delays)
-    processes = [process for process, _, _ in started]
+    processes = [helper.process for helper in started]
     try:
         for number in range(len(started), helpers):
             processes.append(start_helper(claims, number, [], []))
@@ -412,10 +412,7 @@ def helper(claims, order, references, later=()):
             resolve(references[index]).compile(SIGNATURE)
         except Exception as failure:
             error = f"{references[index]}: {type(failure).__name__}: {failure}"
-        partial = os.path.join(claims, f"{index}.partial")
-        with open(partial, "w") as file:
-            file.write(error)
-        os.replace(partial, os.path.join(claims, f"{index}.done"))
+        mark(claims, f"{index}.done", error)
     for number, item in enumerate(later):
         if not _claim(claims, f"then-{number}", "helper"):
             continue
