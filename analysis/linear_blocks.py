@@ -64,11 +64,11 @@ from flexforce.blocks.force_pi import (DX_OUTPUTS, ForcePIParams,
                                        force_pi_output, force_pi_update)
 from flexforce.blocks.fuzzy import (SwitchingParams, fuzzy_surface,
                                     switching_output, switching_update)
-from flexforce.blocks.params import BlockParams, Layout, as_vector
+from flexforce.blocks.params import BlockParams, Layout, as_vector, signals
 from flexforce.blocks.super_twisting import (SuperTwistingParams,
                                              equivalent_control,
                                              sliding_variable, twisting_rate)
-from flexforce.blocks.system import KernelSystem, signals
+from flexforce.blocks.system import KernelSystem
 
 __all__ = ["StaticReferenceParams", "static_reference",
            "static_reference_output", "static_reference_offset_output",

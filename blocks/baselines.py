@@ -61,10 +61,9 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .params import BlockParams, Layout, as_vector
+from .params import BlockParams, Layout, as_vector, signals
 from .plant import JOINT_STIFFNESS, MOTOR_INERTIA
 from .super_twisting import equivalent_control, sliding_variable
-from .system import KernelSystem, signals
 
 __all__ = ["SlidingModeParams", "sliding_mode", "sliding_mode_output",
            "MotorPDParams", "motor_pd", "motor_pd_output", "RigidParams",
@@ -183,6 +182,7 @@ def sliding_mode(params=None, name="controller", **overrides):
     (0, 21, 6)
     """
     params = dataclasses.replace(params or SlidingModeParams(), **overrides)
+    from .system import KernelSystem
     return KernelSystem(params, update=None, output=sliding_mode_output,
                         inputs=_controller_inputs(),
                         outputs=signals("tau") + signals("S"), name=name,
@@ -304,6 +304,7 @@ def motor_pd(params=None, name="controller", **overrides):
     ['q_d[0]', 'q_d[1]', 'q_d[2]']
     """
     params = dataclasses.replace(params or MotorPDParams(), **overrides)
+    from .system import KernelSystem
     return KernelSystem(params, update=None, output=motor_pd_output,
                         inputs=_controller_inputs() + signals("q_d"),
                         outputs=signals("tau") + signals("S"), name=name,
@@ -345,6 +346,7 @@ def rigid_idm(name="idm"):
         Inputs ``q_d, dq_d, ddq_d``; outputs ``theta_d, dtheta_d,
         ddtheta_d`` (copies); it replaces the ``idm`` block.
     """
+    from .system import KernelSystem
     return KernelSystem(
         RigidParams(), update=None, output=rigid_idm_output,
         inputs=signals("q_d") + signals("dq_d") + signals("ddq_d"),
@@ -361,6 +363,7 @@ def rigid_observer(name="observer"):
         Inputs ``theta, dtheta``; outputs ``q_hat, dq_hat`` (copies); it
         replaces the ``observer`` block.
     """
+    from .system import KernelSystem
     return KernelSystem(
         RigidParams(), update=None, output=rigid_observer_output,
         inputs=signals("theta") + signals("dtheta"),

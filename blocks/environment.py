@@ -18,8 +18,7 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .params import BlockParams, Layout, as_vector
-from .system import KernelSystem, signals
+from .params import BlockParams, Layout, as_vector, signals
 
 __all__ = ["WallParams", "wall", "wall_output"]
 
@@ -112,6 +111,7 @@ def wall(params=None, name="wall", **overrides):
         the wall).
     """
     params = dataclasses.replace(params or WallParams(), **overrides)
+    from .system import KernelSystem
     return KernelSystem(params, update=None, output=wall_output,
                         inputs=signals("p") + signals("v"),
                         outputs=["F"] + signals("f"), name=name,

@@ -31,7 +31,6 @@ import numpy as np
 from numba import njit
 
 from .params import BlockParams, Layout, as_vector
-from .system import KernelSystem
 
 __all__ = ["ForcePIParams", "force_pi", "force_pi_update", "force_pi_output",
            "force_pi_initial_state", "DX_OUTPUTS"]
@@ -192,6 +191,7 @@ def force_pi(params=None, name="force", **overrides):
     (2, 5, 5)
     """
     params = dataclasses.replace(params or ForcePIParams(), **overrides)
+    from .system import KernelSystem
     return KernelSystem(params, update=force_pi_update,
                         output=force_pi_output, inputs=["F", "F_d"],
                         outputs=DX_OUTPUTS,

@@ -42,8 +42,7 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .params import BlockParams, Layout, as_vector, check_choice
-from .system import KernelSystem, signals
+from .params import BlockParams, Layout, as_vector, check_choice, signals
 
 __all__ = ["FuzzyRules", "DEFAULT", "INPUT_LABELS", "OUTPUT_LABELS",
            "fuzzy_surface", "fuzzy_sign", "fuzzy_surface_pose",
@@ -788,6 +787,7 @@ def switching(params=None, name="sign", **overrides):
     (3, 6, 3)
     """
     params = dataclasses.replace(params or SwitchingParams(), **overrides)
+    from .system import KernelSystem
     return KernelSystem(params, update=switching_update,
                         output=switching_output, inputs=signals("S"),
                         outputs=signals("sgn") + signals("dS"),

@@ -50,11 +50,10 @@ import numpy as np
 from numba import njit
 
 from .ikm import ORDERS, check_robot, unit_vector
-from .params import BlockParams, Layout, as_vector
+from .params import BlockParams, Layout, as_vector, signals
 from .plant import JOINT_STIFFNESS
 from .robot import (GRAVITY, PUMA560, ROBOT_VECTOR_SIZE, RobotModel,
                     rnea_poses)
-from .system import KernelSystem, signals
 
 __all__ = ["IDMParams", "idm", "idm_output"]
 
@@ -195,6 +194,7 @@ def idm(params=None, name="idm", **overrides):
     outputs = []
     for order in ORDERS[:3]:
         outputs += signals(f"{order}theta_d")
+    from .system import KernelSystem
     return KernelSystem(params, update=None, output=idm_output,
                         inputs=inputs + ["F_ff"], outputs=outputs, name=name,
                         feedthrough=True)

@@ -34,11 +34,10 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .params import BlockParams, Layout, as_vector, check_choice
+from .params import BlockParams, Layout, as_vector, check_choice, signals
 from .robot import (IK_OK, PUMA560, ROBOT_VECTOR_SIZE, RobotModel,
                     inverse_kinematics_failure, inverse_kinematics_jet,
                     inverse_kinematics_pose, wrist_jacobian_pose)
-from .system import KernelSystem, signals
 
 __all__ = ["IKMParams", "ikm", "ikm_output", "check_path", "ORDERS"]
 
@@ -318,6 +317,7 @@ def ikm(params=None, name="ikm", path=None, penetration_range=(-0.05, 0.05),
     outputs = []
     for order in ORDERS:
         outputs += signals(f"{order}q_d")
+    from .system import KernelSystem
     return KernelSystem(params, update=None, output=ikm_output,
                         inputs=inputs, outputs=outputs, name=name,
                         feedthrough=True)

@@ -38,11 +38,10 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .params import BlockParams, Layout, as_vector
+from .params import BlockParams, Layout, as_vector, signals
 from .plant import JOINT_STIFFNESS, MOTOR_INERTIA
 from .robot import (GRAVITY, PUMA560, ROBOT_VECTOR_SIZE, RobotModel, dot3,
                     forward_dynamics_pose)
-from .system import KernelSystem, signals
 
 __all__ = ["ObserverParams", "high_gain_observer", "observer_update",
            "observer_output", "observer_initial_state"]
@@ -301,6 +300,7 @@ def high_gain_observer(params=None, name="observer", **overrides):
     (9, 12, 6)
     """
     params = dataclasses.replace(params or ObserverParams(), **overrides)
+    from .system import KernelSystem
     return KernelSystem(
         params, update=observer_update, output=observer_output,
         inputs=(signals("theta") + signals("dtheta") + signals("tau")

@@ -6,6 +6,7 @@ kernels, in turn, take one float vector per block. :class:`BlockParams` links
 the two: a frozen dataclass whose fields are validated once, that exports
 its prefixed keys, rebuilds itself from an updated flat dict, and packs
 itself into the vector layout that its kernels index with constant offsets.
+:func:`signals` names the elements of a vector signal.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import ClassVar
 
 import numpy as np
 
-__all__ = ["BlockParams", "as_vector", "check_choice", "Layout"]
+__all__ = ["BlockParams", "as_vector", "check_choice", "Layout", "signals"]
 
 
 class Layout:
@@ -169,3 +170,8 @@ class BlockParams:
                     f"floats, layout says {size}")
             parts.append(part)
         return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def signals(name, n=3):
+    """Return the names ``name[0]`` ... ``name[n-1]`` of a vector signal."""
+    return [f"{name}[{i}]" for i in range(n)]

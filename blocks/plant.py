@@ -22,10 +22,9 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .params import BlockParams, Layout, as_vector
+from .params import BlockParams, Layout, as_vector, signals
 from .robot import (GRAVITY, PUMA560, ROBOT_VECTOR_SIZE, RobotModel,
                     forward_dynamics_pose, wrist_velocity_pose)
-from .system import KernelSystem, signals
 
 __all__ = ["PlantParams", "JOINT_STIFFNESS", "MOTOR_INERTIA",
            "flexible_joint_plant", "plant_update", "plant_output",
@@ -254,6 +253,7 @@ def flexible_joint_plant(params=None, name="plant", **overrides):
     (12, 6, 18)
     """
     params = dataclasses.replace(params or PlantParams(), **overrides)
+    from .system import KernelSystem
     return KernelSystem(
         params, update=plant_update, output=plant_output,
         inputs=signals("tau") + signals("f"),

@@ -19,8 +19,7 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .params import BlockParams, Layout, as_vector, check_choice
-from .system import KernelSystem, signals
+from .params import BlockParams, Layout, as_vector, check_choice, signals
 
 __all__ = ["CircleParams", "circle", "circle_output", "circle_points",
            "PLANES"]
@@ -182,6 +181,7 @@ def circle(params=None, name="reference", robot=None, right=True,
     outputs = []
     for order in ("", "d", "dd", "ddd", "dddd"):
         outputs += signals(f"{order}p_d")
+    from .system import KernelSystem
     return KernelSystem(params, update=None, output=circle_output,
                         inputs=[], outputs=outputs + ["F_d"], name=name,
                         feedthrough=False)

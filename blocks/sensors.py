@@ -30,8 +30,7 @@ import numpy as np
 from numba import njit
 
 
-from .params import BlockParams, Layout, as_vector
-from .system import KernelSystem, signals
+from .params import BlockParams, Layout, as_vector, signals
 
 __all__ = ["gaussian_noise", "PUMA560_GEAR_RATIOS", "ENCODER_COUNTS",
            "encoder_resolution",
@@ -183,6 +182,7 @@ def encoder(params=None, name="encoder", **overrides):
         Input ``theta_true[0..2]``, output ``theta[0..2]``.
     """
     params = dataclasses.replace(params or EncoderParams(), **overrides)
+    from .system import KernelSystem
     return KernelSystem(params, update=None, output=encoder_output,
                         inputs=signals("theta_true"),
                         outputs=signals("theta"), name=name,
@@ -258,6 +258,7 @@ def rate_sensor(params=None, name="rate_sensor", **overrides):
         Input ``dtheta_true[0..2]``, output ``dtheta[0..2]``.
     """
     params = dataclasses.replace(params or RateNoiseParams(), **overrides)
+    from .system import KernelSystem
     return KernelSystem(params, update=None, output=rate_sensor_output,
                         inputs=signals("dtheta_true"),
                         outputs=signals("dtheta"), name=name,
@@ -336,6 +337,7 @@ def force_sensor(params=None, name="force_sensor", **overrides):
         (measured normal force) and ``f[0..2]`` (measured force vector).
     """
     params = dataclasses.replace(params or ForceSensorParams(), **overrides)
+    from .system import KernelSystem
     return KernelSystem(params, update=None, output=force_sensor_output,
                         inputs=signals("f_true"),
                         outputs=["F"] + signals("f"), name=name,
@@ -388,6 +390,7 @@ def torque_limiter(params=None, name="actuator", **overrides):
         ``tau[0..2]`` (the torque applied to the motors).
     """
     params = dataclasses.replace(params or TorqueLimitParams(), **overrides)
+    from .system import KernelSystem
     return KernelSystem(params, update=None, output=torque_limiter_output,
                         inputs=signals("tau_cmd"), outputs=signals("tau"),
                         name=name, feedthrough=True)

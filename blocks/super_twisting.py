@@ -38,9 +38,8 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .params import BlockParams, Layout, as_vector
+from .params import BlockParams, Layout, as_vector, signals
 from .plant import JOINT_STIFFNESS, MOTOR_INERTIA
-from .system import KernelSystem, signals
 
 __all__ = ["SuperTwistingParams", "super_twisting", "super_twisting_update",
            "super_twisting_output", "sliding_variable", "equivalent_control",
@@ -216,6 +215,7 @@ def super_twisting(params=None, name="controller", **overrides):
     for signal in ("theta", "dtheta", "theta_d", "dtheta_d", "ddtheta_d",
                    "q_hat", "sgn"):
         inputs += signals(signal)
+    from .system import KernelSystem
     return KernelSystem(
         params, update=super_twisting_update, output=super_twisting_output,
         inputs=inputs, outputs=signals("tau") + signals("S"),

@@ -10,6 +10,11 @@ python-control calls the kernels through ``updfcn`` and ``outfcn``; the
 engine of :mod:`flexforce.analysis.engine` calls the very same kernels from
 compiled code, so each equation is written once.
 
+This is the one block module that imports python-control, and the block
+modules import it inside their factories: their parameters and kernels load
+without python-control, which a repeated ``flexforce run`` simulates before
+importing (:mod:`flexforce.analysis.run_cache`).
+
 Kernels are written component by component, as loops over the three
 joints, rather than as numpy array expressions on slices: numba compiles an
 array expression into a broadcasting loop of its own, which made the first
@@ -23,12 +28,7 @@ from __future__ import annotations
 import control as ct
 import numpy as np
 
-__all__ = ["KernelSystem", "signals"]
-
-
-def signals(name, n=3):
-    """Return the names ``name[0]`` ... ``name[n-1]`` of a vector signal."""
-    return [f"{name}[{i}]" for i in range(n)]
+__all__ = ["KernelSystem"]
 
 
 def _no_state(t, x, u, p):

@@ -30,8 +30,8 @@ import numpy as np
 from flexforce.analysis.drawing import GraphvizMissing, write_diagram
 from flexforce.analysis.run import scenario_metrics
 from flexforce.analysis.simulate import simulate
+from flexforce.blocks.params import signals
 from flexforce.blocks.plant import flexible_joint_plant
-from flexforce.blocks.system import signals
 from flexforce.diagrams.hybrid import hybrid_force_position
 from flexforce.diagrams.scenario import default_scenario
 

@@ -16,7 +16,7 @@ from flexforce.blocks.baselines import (MotorPDParams, SlidingModeParams,
                                         motor_pd, rigid_idm, rigid_observer,
                                         sliding_mode)
 from flexforce.blocks.fuzzy import SwitchingParams, switching
-from flexforce.blocks.system import signals
+from flexforce.blocks.params import signals
 from flexforce.diagrams.hybrid import check_wiring, hybrid_force_position
 from flexforce.diagrams.scenario import ModelSettings, default_scenario
 

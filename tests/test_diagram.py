@@ -7,9 +7,9 @@ import pytest
 from flexforce.analysis.metrics import METRIC_KEYS
 from flexforce.analysis.run import run_scenario, scenario_metrics
 from flexforce.analysis.simulate import engine_outputs, initial_state, simulate
+from flexforce.blocks.params import signals
 from flexforce.blocks.plant import static_motor_angles
 from flexforce.blocks.robot import gravity, wrist_jacobian
-from flexforce.blocks.system import signals
 from flexforce.diagrams.hybrid import (WiringError, check_wiring,
                                        hybrid_force_position, paper_blocks)
 from flexforce.diagrams.scenario import SolverSettings, default_scenario

@@ -12,8 +12,8 @@ import pytest
 from flexforce.analysis import cli, drawing
 from flexforce.analysis.drawing import (diagram_dot, group_signals,
                                         signal_edges, write_diagram)
+from flexforce.blocks.params import signals
 from flexforce.blocks.plant import flexible_joint_plant
-from flexforce.blocks.system import signals
 from flexforce.diagrams.hybrid import (INNER_LOOP, OUTER_LOOP,
                                        hybrid_force_position)
 from flexforce.diagrams.scenario import default_scenario

@@ -30,14 +30,14 @@ from numba import njit
 from flexforce.analysis.engine import compile_diagram
 from flexforce.blocks.sensors import gaussian_noise
 from flexforce.blocks.environment import wall
-from flexforce.blocks.params import BlockParams, Layout, as_vector
+from flexforce.blocks.params import BlockParams, Layout, as_vector, signals
 from flexforce.blocks.plant import (JOINT_STIFFNESS, flexible_joint_plant,
                                     static_motor_angles)
 from flexforce.blocks.reference import circle
 from flexforce.blocks.robot import (GRAVITY, PUMA560, ROBOT_VECTOR_SIZE,
                                     inverse_kinematics, rnea_pose,
                                     inverse_kinematics_pose)
-from flexforce.blocks.system import KernelSystem, signals
+from flexforce.blocks.system import KernelSystem
 
 # --------------------------------------------------------------------------
 # Test blocks

@@ -14,11 +14,11 @@ from scipy.integrate import solve_ivp
 from flexforce.blocks.observer import (ObserverParams, high_gain_observer,
                                        observer_initial_state,
                                        observer_update)
+from flexforce.blocks.params import signals
 from flexforce.blocks.plant import (PlantParams, flexible_joint_plant,
                                     plant_update, static_motor_angles)
 from flexforce.blocks.robot import (PUMA560, forward_dynamics,
                                     inverse_kinematics, wrist_jacobian)
-from flexforce.blocks.system import signals
 
 PLANT = PlantParams(payload_mass=0.0)
 # A pose on the task's wall (x = 0.5 m), right-handed, elbow up.
