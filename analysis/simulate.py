@@ -12,14 +12,12 @@ from __future__ import annotations
 import sys
 import time as _time
 
-import control as ct
 import numpy as np
 
 from flexforce.blocks.observer import ObserverParams, observer_initial_state
 from flexforce.blocks.plant import static_motor_angles
 from flexforce.blocks.reference import circle_output
 from flexforce.blocks.robot import BATCH_LOOPS, inverse_kinematics
-from flexforce.blocks.system import KernelSystem
 
 from .errors import SimulationDiverged
 from .results import SimulationResult, group_signals
@@ -90,8 +88,7 @@ def initial_state(diagram, scenario, params=None, outputs=None):
             [q0, np.zeros(3), theta0, np.zeros(3)])
     observer = diagram.syslist[diagram.syslist_index["observer"]] \
         if "observer" in slices else None
-    if isinstance(observer, KernelSystem) and isinstance(
-            observer.block_params, ObserverParams):
+    if isinstance(getattr(observer, "block_params", None), ObserverParams):
         x0[slices["observer"]] = observer_initial_state(
             theta0, np.zeros(3), params=observer.block_params.updated(params))
     sign = slices.get("sign")
@@ -179,6 +176,10 @@ def simulate(diagram, scenario, *, horizon=None, engine=None, params=None,
 
 def _simulate_python_control(diagram, scenario, horizon, params, x0,
                              progress):
+    # Imported here: a cached run of the compiled engine loads this module
+    # without python-control (flexforce.analysis.run_cache).
+    import control as ct
+
     solver = scenario.solver
     grid = time_grid(horizon, solver.log_rate)
     seen = {"count": 0, "t": [], "x": [], "next": 0.0, "shown": -1.0}

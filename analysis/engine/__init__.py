@@ -93,10 +93,11 @@ import importlib
 
 # Where each public name lives. They are imported on first use, so that
 # importing a submodule alone (engine.helpers, with which flexforce run
-# starts its helper before anything else) does not import python-control
-# and the rest of the engine.
+# starts its helper before anything else) does not import numba and the
+# rest of the engine.
 _PUBLIC = {"compile_diagram": "compiled", "simulate": "compiled",
-           "simulate_compiled": "compiled", "CompiledDiagram": "compiled",
+           "simulate_compiled": "compiled", "run_compiled": "compiled",
+           "CompiledDiagram": "compiled",
            "DEFAULT_DT": "compiled", "DEFAULT_STATE_BOUND": "compiled",
            "SimulationResult": "results", "StabilityReport": "stability",
            "cache_directory": "codegen"}

@@ -367,11 +367,28 @@ def load_module(source, cache_dir, announce, check):
         partial = path.with_suffix(f".{os.getpid()}.tmp")
         partial.write_text(source)
         os.replace(partial, path)
+    return import_module_file(path), False
+
+
+def import_module_file(path):
+    """Import a module that :func:`load_module` wrote, once per process.
+
+    Raises
+    ------
+    FileNotFoundError
+        If the file is gone (the cache was cleared).
+    """
+    path = Path(path)
+    digest = path.stem.removeprefix("diagram_")
+    if digest in _MODULES:
+        return _MODULES[digest]
+    if not path.is_file():
+        raise FileNotFoundError(f"the engine's cache has no {path}")
     name = f"flexforce_engine_{digest}"
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
     spec.loader.exec_module(module)
     _MODULES[digest] = module
-    return module, False
+    return module
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import difflib
+import importlib
 import sys
 import threading
 import time
@@ -11,7 +12,8 @@ import time
 import numba
 import numpy as np
 
-from .codegen import REPORT_SIZE, cache_directory, generate_source, load_module
+from .codegen import (REPORT_SIZE, cache_directory, generate_source,
+                      import_module_file, load_module)
 from .graph import (blocks_of, check_block, csr, evaluation_order,
                     source_digests)
 from .helpers import stop_helpers
@@ -81,15 +83,7 @@ def compile_diagram(system, *, cache_dir=None, announce=True, helpers=None,
     stop_helpers()
     compiled = CompiledDiagram(system, blocks, groups, loops, module, source)
     if not in_process:
-        # The kernels' own machine code first, then the loop's: the loop's
-        # cache carries the kernels' environments as the process that
-        # compiled it had them, numba shares environments by name, and a
-        # kernel loaded after the loop boxes its results through that copy,
-        # whose constants can differ from its own (python-control's call
-        # then fails: "'descr' is NULL").
-        for kernel in kernels:
-            kernel.compile(SIGNATURE)
-        compiled._warm_up()
+        compiled._load_machine_code(kernels)
     compiled.compile_time = time.perf_counter() - start
     stats = module.simulate_member.stats
     compiled.from_cache = in_process or (
@@ -125,11 +119,9 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None,
                       initial=None, progress=False):
     """Run a diagram on a scenario's task with the engine.
 
-    The compiled path of :func:`flexforce.analysis.simulate.simulate`: the
-    scenario's ``solver.dt`` is the step and ``solver.log_rate`` the
-    logging rate (a whole number of steps per sample), blocks with a
-    ``sample_period`` attribute are sampled, and a state beyond
-    :data:`~flexforce.analysis.simulate.DIVERGENCE_BOUND` stops the run.
+    The compiled path of :func:`flexforce.analysis.simulate.simulate`:
+    :func:`~flexforce.analysis.simulate.compile_for_task`, then
+    :func:`run_compiled`.
 
     Parameters
     ----------
@@ -148,6 +140,47 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None,
     Returns
     -------
     flexforce.analysis.results.SimulationResult
+
+    Raises
+    ------
+    SimulationDiverged
+        If the run stopped; its ``result`` holds the run up to the stop.
+    """
+    from ..simulate import compile_for_task, engine_outputs, initial_state
+
+    compiled = compile_for_task(diagram)
+    if initial is None:
+        initial = initial_state(diagram, scenario, params,
+                                engine_outputs(compiled))
+    return run_compiled(compiled, scenario, horizon=horizon, initial=initial,
+                        params=params, progress=progress)
+
+
+def run_compiled(compiled, scenario, *, horizon, initial, params=None,
+                 progress=False):
+    """Run a compiled diagram on a scenario's task.
+
+    The scenario's ``solver.dt`` is the step and ``solver.log_rate`` the
+    logging rate (a whole number of steps per sample), blocks with a
+    ``sample_period`` attribute are sampled, and a state beyond
+    :data:`~flexforce.analysis.simulate.DIVERGENCE_BOUND` stops the run.
+
+    Parameters
+    ----------
+    compiled : CompiledDiagram
+    scenario : Scenario
+    horizon : float
+        Simulated time, s.
+    initial : array_like, shape (nstates,)
+        Initial state.
+    params : dict, optional
+        Flat params overriding the blocks'.
+    progress : bool, optional
+        Say on stderr when the run is done.
+
+    Returns
+    -------
+    flexforce.analysis.results.SimulationResult
         Signals on the uniform log grid; ``meta`` adds ``compile_time_s``
         and ``sample_periods`` to the usual keys.
 
@@ -157,15 +190,9 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None,
         If the run stopped; its ``result`` holds the run up to the stop.
     """
     from ..errors import SimulationDiverged
-    from ..simulate import (DIVERGENCE_BOUND, _steps_per_log,
-                            compile_for_task, engine_outputs, initial_state,
-                            member_result)
+    from ..simulate import DIVERGENCE_BOUND, _steps_per_log, member_result
 
     solver = scenario.solver
-    compiled = compile_for_task(diagram)
-    if initial is None:
-        initial = initial_state(diagram, scenario, params,
-                                engine_outputs(compiled))
     result = compiled.simulate(
         horizon, dt=solver.dt, x0=initial, params=params or {},
         log_every=_steps_per_log(solver), state_bound=DIVERGENCE_BOUND)
@@ -190,9 +217,17 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None,
 class CompiledDiagram:
     """A diagram compiled by :func:`compile_diagram`.
 
+    A compiled diagram pickles without python-control's objects: unpickled
+    (in another process, say), its `system` is None and it simulates and
+    evaluates as before, with the machine code loaded from the cache where
+    it was compiled (a ``FileNotFoundError`` if that cache is gone).
+
     Attributes
     ----------
-    system : control.InterconnectedSystem
+    system : control.InterconnectedSystem or None
+        The diagram; None once unpickled.
+    name : str
+        The diagram's name.
     order : list of str
         Block names in evaluation order.
     cycles : list of list of str
@@ -211,8 +246,14 @@ class CompiledDiagram:
 
     def __init__(self, system, blocks, groups, cycles, module, source):
         self.system = system
-        self._blocks = blocks
+        self.name = system.name
         self._module = module
+        self._module_file = module.__file__
+        self._kernel_references = [
+            (kernel.py_func.__module__, kernel.py_func.__qualname__)
+            for b in blocks for kernel in (
+                [b.system.output_kernel]
+                + ([b.system.update_kernel] if b.system.nstates else []))]
         self.order = [blocks[i].name for group in groups for i in group]
         self.cycles = cycles
         self.source = source
@@ -232,6 +273,13 @@ class CompiledDiagram:
         self._keys = set(system.params)
         for b in blocks:
             self._keys.update(b.system.params)
+        self._blocks = blocks
+        self._block_names = [b.name for b in blocks]
+        self._input_map = np.array(system.input_map, dtype=float)
+        self._block_ranges = [
+            np.array([getattr(b, field) for b in blocks], dtype=np.int64)
+            for field in ("output_start", "output_stop", "state_start",
+                          "state_stop")]
         self.compile_time = 0.0
         self.from_cache = False
 
@@ -244,12 +292,24 @@ class CompiledDiagram:
         the block's own, as python-control merges them.
         """
         packed = []
-        for b in self._blocks:
-            base = {**b.system.params, **self.system.params}
-            rows = [b.system.block_params.updated({**base, **flat}).pack()
+        for _, params, base, _ in self._block_settings():
+            rows = [params.updated({**base, **flat}).pack()
                     for flat in members]
             packed.append(np.ascontiguousarray(np.array(rows, dtype=float)))
         return tuple(packed)
+
+    def _block_settings(self):
+        """Per block: its name, params dataclass, flat defaults and period.
+
+        Read from the diagram on every run, so that changes made to it
+        after compiling apply; once unpickled, as they were when pickled.
+        """
+        if self.system is None:
+            return self._pickled_settings
+        return [(b.name, b.system.block_params,
+                 {**b.system.params, **self.system.params},
+                 getattr(b.system, "sample_period", None))
+                for b in self._blocks]
 
     def _members(self, params, x0, inputs):
         """The batch: params dicts, initial states (N, nx), held inputs."""
@@ -284,7 +344,7 @@ class CompiledDiagram:
                              f"got {x0.shape}")
         x0 = np.array(np.broadcast_to(x0, (count, nx)), order="C")
         inputs = np.broadcast_to(inputs, (count, len(self.input_labels)))
-        const = np.ascontiguousarray(inputs @ self.system.input_map.T)
+        const = np.ascontiguousarray(inputs @ self._input_map.T)
         return param_list, x0, const
 
     def _input_values(self, inputs):
@@ -321,15 +381,15 @@ class CompiledDiagram:
         return chosen
 
     def _sampling(self, sample_periods, dt):
-        names = [b.name for b in self._blocks]
+        names = self._block_names
         every = np.zeros(len(names), dtype=np.int64)
         period = np.zeros(len(names))
         for name in sample_periods or {}:
             if name not in names:
                 raise ValueError(f"sample_periods: no block named {name!r} "
                                  f"in the diagram (blocks: {names})")
-        chosen = {b.name: b.system.sample_period for b in self._blocks
-                  if getattr(b.system, "sample_period", None)}
+        chosen = {name: period
+                  for name, _, _, period in self._block_settings() if period}
         chosen.update(sample_periods or {})
         for name, value in chosen.items():
             if not value:
@@ -342,12 +402,6 @@ class CompiledDiagram:
             every[names.index(name)] = round(ratio)
             period[names.index(name)] = float(value)
         return every, period
-
-    def _ranges(self):
-        return [np.array([getattr(b, field) for b in self._blocks],
-                         dtype=np.int64)
-                for field in ("output_start", "output_stop", "state_start",
-                              "state_stop")]
 
     # -- simulation ----------------------------------------------------------
 
@@ -465,7 +519,7 @@ class CompiledDiagram:
         derivative = np.full(x0.shape, np.nan)
         state_bounds = np.full(len(self.state_labels), float(state_bound))
         shared = (
-            *self._wiring, every, period, *self._ranges(),
+            *self._wiring, every, period, *self._block_ranges,
             np.int64(log_every), *csr(self._output_map[out_rows]),
             np.array(state_rows, dtype=np.int64), state_bounds,
             *csr(self._output_map[bound_rows]),
@@ -486,14 +540,34 @@ class CompiledDiagram:
             [self.state_labels[i] for i in state_rows], bound_rows,
             bound_values, state_bound, param_list, dict(
                 dt=dt, method=method, sample_periods={
-                    b.name: float(period[i])
-                    for i, b in enumerate(self._blocks) if every[i]},
+                    name: float(period[i])
+                    for i, name in enumerate(self._block_names) if every[i]},
                 wall_time=wall, compile_time=self.compile_time))
         return result, derivative
 
-    def _warm_up(self):
-        """Compile (or load) the loop for the argument types simulate uses."""
+    def _load_machine_code(self, kernels):
+        """Load the kernels' and then the loop's machine code from the cache.
+
+        In this order: the loop's cache carries the kernels' environments
+        as the process that compiled it had them, numba shares environments
+        by name, and a kernel loaded after the loop boxes its results
+        through that copy, whose constants can differ from its own
+        (python-control's call then fails: "'descr' is NULL").
+        """
+        for kernel in kernels:
+            kernel.compile(SIGNATURE)
         self.simulate(0.0, state_bound=-1.0)
+
+    def __getstate__(self):
+        return dict(self.__dict__, system=None, _module=None, _blocks=None,
+                    _pickled_settings=self._block_settings())
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._module = import_module_file(self._module_file)
+        self._load_machine_code([
+            getattr(importlib.import_module(module), qualname)
+            for module, qualname in self._kernel_references])
 
     def evaluate(self, t, x, params=None, inputs=None):
         """One continuous evaluation of the diagram.
@@ -518,7 +592,7 @@ class CompiledDiagram:
             raise ValueError("evaluate: one state vector and one params dict")
         result, derivative = self._run(
             0.0, dt=DEFAULT_DT, x0=x, params=params, inputs=inputs,
-            sample_periods={b.name: None for b in self._blocks},
+            sample_periods=dict.fromkeys(self._block_names),
             log_every=1, log_outputs=None,
             log_states=False, state_bound=np.inf, output_bounds=None,
             t0=float(t), threads=1, max_log_bytes=np.inf, method="rk4")

@@ -15,7 +15,6 @@ import inspect
 import sys
 from pathlib import Path
 
-import control as ct
 import numpy as np
 
 
@@ -90,6 +89,9 @@ def source_digests(kernels):
 
 
 def blocks_of(system):
+    # Imported here: a cached flexforce run loads the engine without
+    # python-control (flexforce.analysis.run_cache).
+    import control as ct
     if not isinstance(system, ct.InterconnectedSystem):
         raise TypeError(f"expected a control.InterconnectedSystem, got "
                         f"{type(system).__name__}")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import control as ct
 import numpy as np
 
 from .codegen import (BAD_SIGNAL, BAD_STATE, OUTPUT_BOUND, RUNNING,
@@ -106,7 +105,7 @@ class SimulationResult:
                    report[:, 4].astype(np.int64), params,
                    extra["dt"], extra["method"], extra["sample_periods"],
                    extra["wall_time"], extra["compile_time"],
-                   compiled.system.name)
+                   compiled.name)
 
     def __len__(self):
         return self.outputs.shape[0]
@@ -140,6 +139,7 @@ class SimulationResult:
         so ``response.outputs["q[0]"]`` works as for
         :func:`control.input_output_response`.
         """
+        import control as ct
         return ct.TimeResponseData(
             self.time, self.outputs[member].T,
             states=self.states[member].T if self.state_labels else None,
