@@ -46,17 +46,17 @@ def positive_float(text):
 
 
 def _cmd_run(args):
-    from .engine.helpers import started_helpers, wait_for_prefetch
+    from .engine.helpers import started_helpers
     # Started before the heavy imports, so that on a first run a helper
     # has compiled the IKM path check's kernels by the time the diagram is
-    # built (python-control's engine compiles nothing).
+    # built (python-control's engine compiles nothing); run_scenario stops
+    # it when the run is in the cache.
     with started_helpers(0 if args.engine == "python-control" else None,
                          prefetch=["flexforce.blocks.robot:POSE_FUNCTIONS"],
                          imports=["flexforce.diagrams.hybrid"]):
         from flexforce.diagrams.scenario import load_scenario
         from .run import run_scenario
         scenario = load_scenario(args.scenario)
-        wait_for_prefetch()
         out = Path(args.out) if args.out else (
             DEFAULT_OUT if args.scenario is None
             else Path("flexforce-out") / Path(args.scenario).stem)

@@ -5,26 +5,23 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from flexforce.diagrams.hybrid import hybrid_force_position
-
+from .engine.compiled import run_compiled
 from .errors import SimulationDiverged
-from .metrics import compute_metrics
-from .plots import paper_figures
-from .report import write_report
-from .simulate import simulate
+from .simulate import compile_for_task, engine_outputs, initial_state, simulate
 
 __all__ = ["run_scenario", "scenario_metrics"]
 
 
 def scenario_metrics(result, scenario):
     """The design.md section 11 metrics of a run of `scenario`."""
+    from .metrics import compute_metrics
     return compute_metrics(result, scenario.task.settling_time,
                            scenario.disturbance_time, scenario.wall.normal,
                            scenario.wall.rest_position)
 
 
 def run_scenario(scenario, out_dir, horizon=None, engine=None, progress=True,
-                 log=print):
+                 log=print, reuse=True):
     """Simulate `scenario` and write everything about the run to `out_dir`.
 
     Writes ``scenario.toml``, ``signals.csv``, ``signals.npz``,
@@ -43,6 +40,11 @@ def run_scenario(scenario, out_dir, horizon=None, engine=None, progress=True,
         Show the simulated time while running.
     log : callable, optional
         Where progress lines go.
+    reuse : bool, optional
+        With the compiled engine, take the compiled diagram and the initial
+        state of an earlier run of the same scenario from the cache
+        (:mod:`~flexforce.analysis.run_cache`), which spares building the
+        diagram and importing python-control; False builds them anew.
 
     Returns
     -------
@@ -60,18 +62,28 @@ def run_scenario(scenario, out_dir, horizon=None, engine=None, progress=True,
         scenario = dataclasses.replace(scenario, task=dataclasses.replace(
             scenario.task, horizon=float(horizon)))
     (out_dir / "scenario.toml").write_text(scenario.to_toml())
-    log(f"building the diagram of scenario '{scenario.name}'")
-    diagram = hybrid_force_position(scenario)
-    log(f"simulating {scenario.task.horizon:g} s with the "
-        f"{engine or scenario.solver.engine} engine")
+    engine = engine or scenario.solver.engine
+    if engine == "compiled":
+        compiled, initial = _prepared(scenario, reuse, log)
+    else:
+        diagram = _diagram(scenario, log)
+    log(f"simulating {scenario.task.horizon:g} s with the {engine} engine")
     diverged = None
     try:
-        result = simulate(diagram, scenario, engine=engine, progress=progress)
+        if engine == "compiled":
+            result = run_compiled(compiled, scenario,
+                                  horizon=scenario.task.horizon,
+                                  initial=initial, progress=progress)
+        else:
+            result = simulate(diagram, scenario, engine=engine,
+                              progress=progress)
     except SimulationDiverged as error:
         diverged = error
         result = error.result
     metrics = scenario_metrics(result, scenario)
     result.save(out_dir, metrics)
+    from .plots import paper_figures
+    from .report import write_report
     figures = paper_figures(result, out_dir, scenario.disturbance_time,
                             scenario.wall.normal)
     write_report(out_dir / "report.md", scenario, result, metrics, figures)
@@ -80,3 +92,32 @@ def run_scenario(scenario, out_dir, horizon=None, engine=None, progress=True,
     if diverged is not None:
         raise diverged
     return result, metrics
+
+
+def _diagram(scenario, log):
+    from flexforce.diagrams.hybrid import hybrid_force_position
+
+    from .engine.helpers import wait_for_prefetch
+    # What a helper started at launch compiles for the diagram's path check.
+    wait_for_prefetch()
+    log(f"building the diagram of scenario '{scenario.name}'")
+    return hybrid_force_position(scenario)
+
+
+def _prepared(scenario, reuse, log):
+    """The compiled diagram of `scenario` and its task's initial state."""
+    from . import run_cache
+    from .engine.helpers import stop_helpers
+    if reuse:
+        prepared = run_cache.load(scenario)
+        if prepared is not None:
+            # Nothing is left to compile.
+            stop_helpers()
+            log(f"reusing the compiled diagram of scenario "
+                f"'{scenario.name}' (python-control not needed)")
+            return prepared
+    diagram = _diagram(scenario, log)
+    compiled = compile_for_task(diagram)
+    initial = initial_state(diagram, scenario, None, engine_outputs(compiled))
+    run_cache.store(scenario, compiled, initial)
+    return compiled, initial

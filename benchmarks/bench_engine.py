@@ -28,7 +28,10 @@ On one diagram it measures, from one run:
   processes that compile kernels meanwhile and as many times without
   them (in pairs, each of the two going first in turn), and four times
   each with the caches filled (where the helper, started at launch,
-  only competes for the CPU until the cached diagram stops it). The
+  only competes for the CPU until the prepared run stops it) and four
+  times with the diagram's machine code cached but its prepared run
+  removed (:mod:`flexforce.analysis.run_cache`: the run builds the
+  diagram, as a changed scenario's first run does). The
   compilations use the command line's LLVM level (NUMBA_OPT=1 unless
   set).
 
@@ -63,6 +66,8 @@ from numba import config as numba_config, njit
 
 from flexforce.analysis.engine import compile_diagram
 from flexforce.analysis.engine.helpers import default_helpers
+from flexforce.analysis.run_cache import record_path
+from flexforce.diagrams.scenario import default_scenario
 
 SOLVERS = ("RK45", "LSODA", "BDF", "Radau")
 TESTS = Path(__file__).resolve().parent.parent / "tests"
@@ -101,7 +106,6 @@ def paper_case():
     from flexforce.analysis.simulate import (compile_for_task,
                                              engine_outputs, initial_state)
     from flexforce.diagrams.hybrid import hybrid_force_position
-    from flexforce.diagrams.scenario import default_scenario
     scenario = default_scenario()
     diagram = hybrid_force_position(scenario)
     compiled = compile_for_task(diagram, announce=False)
@@ -284,17 +288,21 @@ def main():
         env = fresh_caches(fresh)
         uncached = compile_in_subprocess(args.case, env)
         cached = compile_in_subprocess(args.case, env)
-        if args.case != "paper":
-            # `flexforce run` runs the paper's task: fill the caches first.
-            run_launch(env, Path(fresh) / "run")
+        # `flexforce run` runs the paper's task and keeps its prepared run.
+        run_launch(env, Path(fresh) / "run")
+        record = record_path(default_scenario(), fresh)
         # With and without the helper, which a cached launch stops once
-        # the diagram is built, in turn.
-        launches = {"default": [], "0": []}
+        # it has found the run prepared, in turn; then without the
+        # prepared run (a changed scenario of the same diagram), which
+        # builds the diagram and finds its machine code cached.
+        launches = {"default": [], "0": [], "unprepared": []}
         for _ in range(4):
-            for helpers in launches:
-                launch_env = dict(env) if helpers == "default" else dict(
-                    env, FLEXFORCE_COMPILE_HELPERS=helpers)
-                launches[helpers].append(
+            for kind in launches:
+                launch_env = dict(env, FLEXFORCE_COMPILE_HELPERS="0") \
+                    if kind == "0" else env
+                if kind == "unprepared":
+                    record.unlink()
+                launches[kind].append(
                     run_launch(launch_env, Path(fresh) / "run"))
     first_launches = {"default": [], "0": []}
     for launch in range(args.first_launches):
@@ -429,6 +437,11 @@ def main():
           f"without {', '.join(f'{t:.2f}' for t in launches['0'])} s; "
           f"with / without "
           f"{np.mean(launches['default']) / np.mean(launches['0']):.2f}")
+    print(f"    the run not prepared (the diagram built, its machine code "
+          f"cached): "
+          f"{', '.join(f'{t:.2f}' for t in launches['unprepared'])} s; "
+          f"prepared / not "
+          f"{np.mean(launches['default']) / np.mean(launches['unprepared']):.2f}")
 
 
 if __name__ == "__main__":

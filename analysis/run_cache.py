@@ -1,0 +1,141 @@
+"""Prepared runs of a scenario, kept so that a repeated run skips the diagram.
+
+A run of a scenario with the compiled engine builds the python-control
+diagram, compiles it (or loads its machine code from the engine's cache)
+and computes the task's initial state; only then does it simulate. Building
+the diagram needs python-control, whose import alone takes 2.4 to 3.4 s on
+the reference machine, more than the rest of a cached launch together. What
+the simulation needs is the :class:`~flexforce.analysis.engine.CompiledDiagram`
+and the initial state, and both are determined by the scenario and by the
+code that turns it into a diagram. So :func:`store` pickles them (the
+compiled diagram pickles without python-control's objects) under a key of
+everything that determines them, and :func:`load` gives them back to a
+later run of the same scenario, which then imports neither python-control
+nor the diagram's builder before it simulates.
+
+The key (:func:`run_key`) covers the scenario (all of it but the horizon,
+which changes neither the diagram nor the start), the source of every
+flexforce module and the versions of Python, numpy, numba, scipy and
+python-control. Any change there misses the cache, and the run builds the
+diagram as before. A record that cannot be used (its machine code cleared
+from the engine's cache, a truncated file) is a miss too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import importlib.metadata
+import importlib.util
+import os
+import pickle
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["run_key", "load", "store", "record_path"]
+
+_FORMAT = 1
+"""Bumped when what a record holds changes."""
+
+_PACKAGES = ("flexforce.blocks", "flexforce.diagrams", "flexforce.analysis")
+_VERSIONED = ("numpy", "numba", "scipy", "control")
+
+
+def _source_digest():
+    digest = hashlib.sha256()
+    for package in _PACKAGES:
+        for root in importlib.util.find_spec(package).submodule_search_locations:
+            for path in sorted(Path(root).rglob("*.py")):
+                digest.update(f"{package}/{path.relative_to(root)}\0".encode())
+                digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def run_key(scenario):
+    """The key of a prepared run of `scenario`: a SHA-256 hex digest.
+
+    Parameters
+    ----------
+    scenario : Scenario
+
+    Returns
+    -------
+    str
+    """
+    timeless = dataclasses.replace(
+        scenario, task=dataclasses.replace(scenario.task, horizon=1.0))
+    versions = [sys.version] + [importlib.metadata.version(name)
+                                for name in _VERSIONED]
+    text = "\n".join([str(_FORMAT), *versions, _source_digest(),
+                      timeless.to_toml()])
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def record_path(scenario, cache_dir=None):
+    """Where the prepared run of `scenario` is kept.
+
+    Under ``runs/`` in the engine's cache directory
+    (:func:`~flexforce.analysis.engine.cache_directory`) by default.
+    """
+    if cache_dir is None:
+        from .engine.codegen import cache_directory
+        cache_dir = cache_directory()
+    return Path(cache_dir) / "runs" / f"{run_key(scenario)}.pickle"
+
+
+def store(scenario, compiled, initial, cache_dir=None):
+    """Keep a prepared run of `scenario` for later runs.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    compiled : CompiledDiagram
+        ``hybrid_force_position(scenario)`` compiled for its task.
+    initial : ndarray
+        The task's initial state.
+    cache_dir : path, optional
+
+    Returns
+    -------
+    Path
+        The record written.
+    """
+    path = record_path(scenario, cache_dir)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(f".{os.getpid()}.tmp")
+    with open(partial, "wb") as handle:
+        pickle.dump({"compiled": compiled, "initial": initial}, handle,
+                    protocol=pickle.HIGHEST_PROTOCOL)
+    os.replace(partial, path)
+    return path
+
+
+def load(scenario, cache_dir=None):
+    """The prepared run of `scenario` that :func:`store` kept, if any.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    cache_dir : path, optional
+
+    Returns
+    -------
+    (CompiledDiagram, ndarray) or None
+        The compiled diagram, its machine code loaded (its
+        ``compile_time`` is the time taken to load the record), and the
+        initial state; None if there is no usable record.
+    """
+    start = time.perf_counter()
+    path = record_path(scenario, cache_dir)
+    try:
+        with open(path, "rb") as handle:
+            record = pickle.load(handle)
+    # Whatever stops a record from loading (there is none, most often), the
+    # run can still be prepared from scratch, and its record replaces this.
+    except Exception:
+        return None
+    compiled = record["compiled"]
+    compiled.compile_time = time.perf_counter() - start
+    compiled.from_cache = True
+    return compiled, record["initial"]
