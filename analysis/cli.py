@@ -53,7 +53,7 @@ def _cmd_run(args):
     # it when the run is in the cache.
     with started_helpers(0 if args.engine == "python-control" else None,
                          prefetch=["flexforce.blocks.robot:POSE_FUNCTIONS"],
-                         imports=["flexforce.diagrams.hybrid"]):
+                         imports=["flexforce.diagrams.scenario"]):
         from flexforce.diagrams.scenario import load_scenario
         from .run import run_scenario
         scenario = load_scenario(args.scenario)

@@ -22,8 +22,8 @@ import time
 import typing
 
 MAX_HELPERS = 3
-"""At most this many helper processes. Each first imports numba and
-python-control (about 2 s) and compiles for itself the functions that its
+"""At most this many helper processes. Each first imports numba and the
+block modules (about 1.5 s) and compiles for itself the functions that its
 kernels share with others', while the paper's diagram has 14 kernels, the
 largest a quarter of their compilation; one helper (on 2 CPUs) is what has
 been measured."""

@@ -108,10 +108,10 @@ def _closure(function, memo):
     return memo[key]
 
 
-HELPER_START_COST = 3.0
+HELPER_START_COST = 1.5
 """Estimated time from starting a helper to its first compile (importing
-numba, python-control and the block modules), in the units of
-:data:`COMPILE_COST`: 3.0 to 3.7 s measured there."""
+numba and the block modules, which no longer import python-control), in
+the units of :data:`COMPILE_COST`: 1.40 to 1.49 s measured there."""
 
 EXHAUSTIVE_KERNELS = 16
 """Between two processes, up to this many kernels are split by trying
