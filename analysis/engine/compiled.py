@@ -81,7 +81,8 @@ def compile_diagram(system, *, cache_dir=None, announce=True, helpers=None,
                        [check_block(block) for block in blocks]))
     # Helpers started ahead of a compilation that the cache made needless.
     stop_helpers()
-    compiled = CompiledDiagram(system, blocks, groups, loops, module, source)
+    compiled = CompiledDiagram(system, blocks, groups, loops, module, source,
+                               kernels)
     if not in_process:
         compiled._load_machine_code(kernels)
     compiled.compile_time = time.perf_counter() - start
@@ -244,16 +245,15 @@ class CompiledDiagram:
         The generated source.
     """
 
-    def __init__(self, system, blocks, groups, cycles, module, source):
+    def __init__(self, system, blocks, groups, cycles, module, source,
+                 kernels):
         self.system = system
         self.name = system.name
         self._module = module
         self._module_file = module.__file__
         self._kernel_references = [
             (kernel.py_func.__module__, kernel.py_func.__qualname__)
-            for b in blocks for kernel in (
-                [b.system.output_kernel]
-                + ([b.system.update_kernel] if b.system.nstates else []))]
+            for kernel in kernels]
         self.order = [blocks[i].name for group in groups for i in group]
         self.cycles = cycles
         self.source = source
