@@ -45,7 +45,8 @@ _VERSIONED = ("numpy", "numba", "scipy", "control")
 def _source_digest():
     digest = hashlib.sha256()
     for package in _PACKAGES:
-        for root in importlib.util.find_spec(package).submodule_search_locations:
+        spec = importlib.util.find_spec(package)
+        for root in spec.submodule_search_locations:
             for path in sorted(Path(root).rglob("*.py")):
                 digest.update(f"{package}/{path.relative_to(root)}\0".encode())
                 digest.update(path.read_bytes())

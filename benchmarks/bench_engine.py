@@ -437,11 +437,11 @@ def main():
           f"without {', '.join(f'{t:.2f}' for t in launches['0'])} s; "
           f"with / without "
           f"{np.mean(launches['default']) / np.mean(launches['0']):.2f}")
+    unprepared = np.mean(launches["unprepared"])
     print(f"    the run not prepared (the diagram built, its machine code "
           f"cached): "
           f"{', '.join(f'{t:.2f}' for t in launches['unprepared'])} s; "
-          f"prepared / not "
-          f"{np.mean(launches['default']) / np.mean(launches['unprepared']):.2f}")
+          f"prepared / not {np.mean(launches['default']) / unprepared:.2f}")
 
 
 if __name__ == "__main__":
