@@ -19,6 +19,10 @@ flexforce module and the versions of Python, numpy, numba, scipy and
 python-control. Any change there misses the cache, and the run builds the
 diagram as before. A record that cannot be used (its machine code cleared
 from the engine's cache, a truncated file) is a miss too.
+
+Every edit of a scenario makes a new record (about 0.2 MB), so
+:func:`store` keeps only the :data:`KEPT_RECORDS` most recently used ones;
+:func:`load` marks a record used.
 """
 
 from __future__ import annotations
@@ -33,10 +37,13 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["run_key", "load", "store", "record_path"]
+__all__ = ["run_key", "load", "store", "record_path", "KEPT_RECORDS"]
 
 _FORMAT = 1
 """Bumped when what a record holds changes."""
+
+KEPT_RECORDS = 64
+"""How many records :func:`store` keeps, the most recently used."""
 
 _PACKAGES = ("flexforce.blocks", "flexforce.diagrams", "flexforce.analysis")
 _VERSIONED = ("numpy", "numba", "scipy", "control")
@@ -88,6 +95,9 @@ def record_path(scenario, cache_dir=None):
 def store(scenario, compiled, initial, cache_dir=None):
     """Keep a prepared run of `scenario` for later runs.
 
+    The records beyond the :data:`KEPT_RECORDS` most recently used ones
+    are removed.
+
     Parameters
     ----------
     scenario : Scenario
@@ -109,7 +119,20 @@ def store(scenario, compiled, initial, cache_dir=None):
         pickle.dump({"compiled": compiled, "initial": initial}, handle,
                     protocol=pickle.HIGHEST_PROTOCOL)
     os.replace(partial, path)
+    _prune(path.parent)
     return path
+
+
+def _prune(directory):
+    def last_use(record):
+        try:
+            return record.stat().st_mtime
+        except OSError:       # removed meanwhile by another run's pruning
+            return 0.0
+
+    records = sorted(directory.glob("*.pickle"), key=last_use, reverse=True)
+    for record in records[KEPT_RECORDS:]:
+        record.unlink(missing_ok=True)
 
 
 def load(scenario, cache_dir=None):
@@ -136,6 +159,10 @@ def load(scenario, cache_dir=None):
     # run can still be prepared from scratch, and its record replaces this.
     except Exception:
         return None
+    try:
+        os.utime(path)
+    except OSError:           # a read-only cache still serves its records
+        pass
     compiled = record["compiled"]
     compiled.compile_time = time.perf_counter() - start
     compiled.from_cache = True

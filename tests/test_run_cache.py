@@ -2,10 +2,12 @@
 
 import dataclasses
 import json
+import os
 import pickle
 import subprocess
 import sys
 import textwrap
+import types
 
 import numpy as np
 import pytest
@@ -120,3 +122,19 @@ def test_unusable_records_are_misses(prepared, tmp_path):
     cleared._module_file = str(tmp_path / "diagram_0123456789abcdef0123.py")
     run_cache.store(SCENARIO, cleared, initial, tmp_path)
     assert run_cache.load(SCENARIO, tmp_path) is None
+
+
+def test_only_the_most_recently_used_records_are_kept(monkeypatch,
+                                                      tmp_path):
+    monkeypatch.setattr(run_cache, "KEPT_RECORDS", 2)
+    scenarios = [SCENARIO.replace(name=f"kept-{k}") for k in range(3)]
+    for when, scenario in zip((1000.0, 2000.0), scenarios):
+        path = run_cache.store(scenario, types.SimpleNamespace(), None,
+                               tmp_path)
+        os.utime(path, (when, when))
+    assert run_cache.load(scenarios[0], tmp_path) is not None  # used now
+    run_cache.store(scenarios[2], types.SimpleNamespace(), None, tmp_path)
+    assert len(list((tmp_path / "runs").glob("*.pickle"))) == 2
+    assert run_cache.load(scenarios[1], tmp_path) is None
+    assert run_cache.load(scenarios[0], tmp_path) is not None
+    assert run_cache.load(scenarios[2], tmp_path) is not None
