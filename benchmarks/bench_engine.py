@@ -4,7 +4,7 @@ Run by hand::
 
     python benchmarks/bench_engine.py [--case paper|test] [--horizon 6]
         [--pc-horizon 0.05] [--batch 256] [--batch-horizon 0.2]
-        [--first-launches 4]
+        [--batch-rounds 3] [--first-launches 4]
 
 On one diagram it measures, from one run:
 
@@ -15,7 +15,9 @@ On one diagram it measures, from one run:
   engine, against one engine run (RK4, dt = 1e-4) over the same window;
 * over the first ``--batch-horizon`` seconds, a batch of ``--batch``
   members with different parameters, per member, on one thread and on
-  all cores, against eight of its members run alone (the mean);
+  all cores, against eight of its members run alone (the mean), in
+  ``--batch-rounds`` rounds with the ratios taken within each round and
+  their median;
 * the whole run of ``--horizon`` seconds (the task's length by default),
   and the engine's cost per evaluation against the sum of the blocks' own
   kernel times along it (what a hand-fused right-hand side would cost);
@@ -266,6 +268,8 @@ def main():
                         help="python-control runs, s")
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--batch-horizon", type=float, default=0.2)
+    parser.add_argument("--batch-rounds", type=int, default=3,
+                        help="rounds of single runs and batches")
     parser.add_argument("--first-launches", type=int, default=4,
                         help="flexforce run launches with empty caches, "
                              "each with and without the compile helpers")
@@ -274,6 +278,9 @@ def main():
     if args.first_launches < 0:
         parser.error(f"--first-launches: must be >= 0, got "
                      f"{args.first_launches}")
+    if args.batch_rounds < 1:
+        parser.error(f"--batch-rounds: must be >= 1, got "
+                     f"{args.batch_rounds}")
     if args.child_compile:
         child_compile(args.child_compile)
         return
@@ -353,9 +360,11 @@ def main():
     members = [case.vary(m, args.batch) for m in range(args.batch)]
     options = dict(x0=case.x0, log_every=10, log_states=False)
     # The baseline is the batch's own members run alone, spread over its
-    # parameter range (a member's cost depends on its parameters), half of
-    # them before the batches and half after (the machine's speed drifts),
-    # each half after an untimed run, as the batch's members run warm.
+    # parameter range (a member's cost depends on its parameters). The
+    # machine's speed drifts by more than the ratios measured, so each
+    # round runs half of them before its batches and half after, each
+    # half after an untimed run (the batch's members run warm), and the
+    # ratios are taken within a round.
     baseline = members[::max(args.batch // 8, 1)]
     threads = numba_config.NUMBA_NUM_THREADS
 
@@ -364,30 +373,41 @@ def main():
         return [timed(simulate, args.batch_horizon, params=p, **options)
                 for p in group]
 
-    single_runs = run_alone(baseline[::2])
-    _, serial_wall, serial_cpu = timed(
-        simulate, args.batch_horizon, params=members, threads=1, **options)
-    batch, batch_wall, batch_cpu = timed(
-        simulate, args.batch_horizon, params=members, threads=threads,
-        **options)
-    single_runs += run_alone(baseline[1::2])
-    one_wall = np.mean([wall for _, wall, _ in single_runs])
-    one_cpu = np.mean([cpu for _, _, cpu in single_runs])
-    stopped = sum(s != "finished" for s in batch.status)
     print(f"\nfirst {args.batch_horizon:g} s, batch of {args.batch} "
-          f"(varied parameters) against its members run alone")
-    print(f"  one run (mean of {len(baseline)} members):  {one_wall:8.3f} s "
-          f"wall {one_cpu:8.3f} s CPU")
-    print(f"  batch on 1 thread, per member: {serial_wall / args.batch:8.3f} "
-          f"s wall {serial_cpu / args.batch:8.3f} s CPU   (/ one run: "
-          f"{serial_wall / args.batch / one_wall:.2f} wall)")
-    print(f"  batch on {threads} threads, per member:"
-          f"{batch_wall / args.batch:8.3f} s wall "
-          f"{batch_cpu / args.batch:8.3f} s CPU   ({stopped} stopped)")
-    print(f"  per member / one run: {batch_wall / args.batch / one_wall:.2f} "
-          f"wall, {batch_cpu / args.batch / one_cpu:.2f} CPU; threads' "
-          f"speed-up {serial_wall / batch_wall:.2f}   (target <= "
-          f"0.25; {os.cpu_count()} cores shared with the load)")
+          f"(varied parameters) against its members run alone (mean of "
+          f"{len(baseline)}), per member, wall (CPU); {args.batch_rounds} "
+          f"rounds")
+    print(f"  {'round':<7}{'one run, s':>18}{'1 thread, s':>18}"
+          f"{f'{threads} threads, s':>18}{'1 thread / one':>16}"
+          f"{f'{threads} threads / one':>18}{'speed-up':>10}")
+    ratios = []
+    for number in range(args.batch_rounds):
+        single_runs = run_alone(baseline[::2])
+        _, serial_wall, serial_cpu = timed(
+            simulate, args.batch_horizon, params=members, threads=1,
+            **options)
+        batch, batch_wall, batch_cpu = timed(
+            simulate, args.batch_horizon, params=members, threads=threads,
+            **options)
+        single_runs += run_alone(baseline[1::2])
+        one_wall = np.mean([wall for _, wall, _ in single_runs])
+        one_cpu = np.mean([cpu for _, _, cpu in single_runs])
+        serial_wall, serial_cpu, batch_wall, batch_cpu = (
+            value / args.batch for value in
+            (serial_wall, serial_cpu, batch_wall, batch_cpu))
+        ratios.append((serial_wall / one_wall, batch_wall / one_wall))
+        stopped = sum(s != "finished" for s in batch.status)
+        print(f"  {number + 1:<7}{one_wall:>9.4f} ({one_cpu:.4f})"
+              f"{serial_wall:>9.4f} ({serial_cpu:.4f})"
+              f"{batch_wall:>9.4f} ({batch_cpu:.4f})"
+              f"{serial_wall / one_wall:>9.2f} ({serial_cpu / one_cpu:.2f})"
+              f"{batch_wall / one_wall:>11.2f} ({batch_cpu / one_cpu:.2f})"
+              f"{serial_wall / batch_wall:>10.2f}"
+              + (f"   {stopped} stopped" if stopped else ""))
+    serial_ratio, batch_ratio = np.median(ratios, axis=0)
+    print(f"  median: a member on 1 thread {serial_ratio:.2f} of one run, on "
+          f"{threads} threads {batch_ratio:.2f}   (target <= 0.25; "
+          f"{os.cpu_count()} cores shared with the load)")
 
     single, single_wall, single_cpu = timed(simulate, horizon, x0=case.x0,
                                             log_every=10)
