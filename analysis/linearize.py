@@ -41,7 +41,8 @@ from flexforce.blocks.plant import static_motor_angles
 from flexforce.blocks.reference import circle_output
 from flexforce.blocks.robot import inverse_kinematics
 from flexforce.blocks.super_twisting import equivalent_control
-from flexforce.diagrams.hybrid import hybrid_force_position, paper_blocks
+from flexforce.diagrams.hybrid import (diagram_params, hybrid_force_position,
+                                       paper_blocks)
 
 from .linear_blocks import (LinearControllerParams, LinearSwitchingParams,
                             SlidingTreatment, StaticReferenceParams,
@@ -180,7 +181,7 @@ def contact_diagram(scenario, position, treatment=None, force_input=False,
                     if label not in outputs]
     return ct.interconnect(systems, inplist=external, inputs=external,
                            outlist=outputs, outputs=outputs,
-                           params=scenario.flat_params(),
+                           params=diagram_params(scenario, blocks),
                            name="hybrid_force_position_open")
 
 

@@ -39,8 +39,9 @@ from flexforce.blocks.super_twisting import super_twisting
 
 from .scenario import default_scenario
 
-__all__ = ["paper_blocks", "hybrid_force_position", "check_wiring",
-           "realism_blocks", "WiringError", "OUTER_LOOP", "INNER_LOOP"]
+__all__ = ["paper_blocks", "hybrid_force_position", "diagram_params",
+           "check_wiring", "realism_blocks", "WiringError", "OUTER_LOOP",
+           "INNER_LOOP"]
 
 OUTER_LOOP = ("reference", "wall", "force")
 """Blocks of the outer (force) loop, Figures 1 and 3."""
@@ -186,6 +187,29 @@ def realism_blocks(blocks, scenario):
     return extra
 
 
+def diagram_params(scenario, replace=None):
+    """The diagram's params: the scenario's, but a replacement block's own.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    replace : dict, optional
+        Block name to the system that takes its place.
+
+    Returns
+    -------
+    dict
+        :meth:`~flexforce.diagrams.scenario.Scenario.flat_params` without
+        the keys the replacement blocks carry in their own ``params``
+        (python-control lets a diagram's params override its blocks').
+    """
+    params = scenario.flat_params()
+    for block in (replace or {}).values():
+        for key in getattr(block, "params", {}):
+            params.pop(key, None)
+    return params
+
+
 def hybrid_force_position(scenario=None, replace=None, add=(),
                           name="hybrid_force_position"):
     """Build the paper's outer/inner loop diagram.
@@ -199,7 +223,9 @@ def hybrid_force_position(scenario=None, replace=None, add=(),
         NonlinearIOSystem with the same signal names that takes its place.
         Its name is set to the replaced block's (and, with the scenario's
         realism settings, its signals renamed: pass a new block per
-        diagram).
+        diagram). Its own params keep their values: the scenario's values
+        of the same keys are left out of the diagram's params, so
+        ``super_twisting(alpha=300)`` runs with alpha = 300.
     add : iterable of NonlinearIOSystem, optional
         Extra blocks (e.g. a sensor model of your own; the scenario's
         ``[realism]`` table adds its encoders, noisy sensors and torque
@@ -240,5 +266,5 @@ def hybrid_force_position(scenario=None, replace=None, add=(),
                     if label not in outputs]
     diagram = ct.interconnect(systems, inplist=[], outlist=outputs,
                               outputs=outputs, name=name,
-                              params=scenario.flat_params())
+                              params=diagram_params(scenario, replace))
     return diagram

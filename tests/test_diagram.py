@@ -1,15 +1,19 @@
 """The hybrid force/position diagram: wiring, swapping, a short run."""
 
+import dataclasses
+
 import control as ct
 import numpy as np
 import pytest
 
 from flexforce.analysis.metrics import METRIC_KEYS
+from flexforce.analysis.engine import compile_diagram
 from flexforce.analysis.run import run_scenario, scenario_metrics
 from flexforce.analysis.simulate import engine_outputs, initial_state, simulate
 from flexforce.blocks.params import signals
 from flexforce.blocks.plant import static_motor_angles
 from flexforce.blocks.robot import gravity, wrist_jacobian
+from flexforce.blocks.super_twisting import super_twisting
 from flexforce.diagrams.hybrid import (WiringError, check_wiring,
                                        hybrid_force_position, paper_blocks)
 from flexforce.diagrams.scenario import SolverSettings, default_scenario
@@ -154,6 +158,32 @@ def test_a_swapped_controller_runs():
     result = simulate(swapped, SCENARIO, horizon=0.02)
     assert np.all(np.isfinite(result.signals["tau"]))
     assert result.signals["F"][-1] > 5.0
+
+
+def test_a_replacement_block_keeps_its_own_gains():
+    # The diagram built from a scenario with alpha = 300 is the reference;
+    # the default scenario with a replacement built for alpha = 300 must
+    # match it in both engines, and differ from the default diagram.
+    model = SCENARIO.block_params()["controller"]
+    swapped = hybrid_force_position(SCENARIO, replace={
+        "controller": super_twisting(model, alpha=300.0)})
+    reference = hybrid_force_position(SCENARIO.replace(
+        stc=dataclasses.replace(SCENARIO.stc, alpha=300.0)))
+    default = hybrid_force_position(SCENARIO)
+    x0 = initial_state(reference, SCENARIO)
+    # Off the sliding surface, where the integrator runs at alpha sgn(S).
+    x0[reference.state_labels.index("plant_theta[0]")] += 1e-3
+    rates = {}
+    for name, diagram in (("swapped", swapped), ("reference", reference),
+                          ("default", default)):
+        python_control = diagram.dynamics(0.0, x0, [])
+        compiled, _ = compile_diagram(diagram).evaluate(0.0, x0)
+        np.testing.assert_allclose(compiled, python_control, rtol=1e-12,
+                                   atol=1e-9)
+        rates[name] = python_control
+    np.testing.assert_array_equal(rates["swapped"], rates["reference"])
+    w = [reference.state_labels.index(f"controller_w[{i}]") for i in range(3)]
+    assert np.abs(rates["default"][w] - rates["reference"][w]).max() > 100.0
 
 
 def test_run_writes_signals_metrics_figures_and_report(tmp_path):
