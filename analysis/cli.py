@@ -99,7 +99,9 @@ def _parser():
         "run", help="simulate a scenario (default: the paper's task) and "
                     "write signals, metrics, figures and a report")
     run.add_argument("scenario", nargs="?", help="scenario TOML file")
-    run.add_argument("--out", help=f"output folder (default {DEFAULT_OUT})")
+    run.add_argument("--out", help=f"output folder (default {DEFAULT_OUT}, "
+                                   f"or flexforce-out/STEM for a scenario "
+                                   f"file STEM.toml)")
     run.add_argument("--horizon", type=positive_float,
                      help="simulated time, s (default: the scenario's)")
     run.add_argument("--engine", choices=("compiled", "python-control"),

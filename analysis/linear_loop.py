@@ -13,7 +13,8 @@ function is too ill-conditioned for the polynomial method).
 
 P_f does not depend on Kp and Ki, and the PI is linear, so the closed
 loop ``feedback(L, 1)`` is the full linear model for any (Kp, Ki): its
-poles equal the eigenvalues of :func:`linearize_contact` (the tests check
+poles equal the eigenvalues of
+:func:`~flexforce.analysis.linearize.linearize_contact` (the tests check
 it), which makes the (Kp, Ki) map and the Kp root locus cheap. Other
 parameters (G, the observer's poles, lambda, alpha) are relinearised at
 every value.

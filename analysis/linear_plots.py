@@ -210,6 +210,12 @@ def plot_treatments(comparison, path):
     ----------
     comparison : dict
         Treatment label to eigenvalues.
+    path : str or Path
+        The PNG to write.
+
+    Returns
+    -------
+    Path
     """
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 5))

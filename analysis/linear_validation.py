@@ -170,6 +170,12 @@ def parameter_points(scenario, treatment, point, settings):
 
     Parameters
     ----------
+    scenario : Scenario
+    treatment : SlidingTreatment
+        How the sliding-mode terms are linearised.
+    point : OperatingPoint
+        The contact pose, held while each parameter set is relinearised
+        (:class:`~flexforce.analysis.linear_loop.Relinearizer`).
     settings : sequence of (str, dict)
         Label and flat parameter overrides of each point.
 

@@ -96,9 +96,11 @@ def compute_metrics(result, settling_time=1.0, disturbance_time=None,
     Returns
     -------
     dict
-        The keys of :data:`METRIC_KEYS`; per-joint values are lists of 3;
-        a value that the run cannot define (no disturbance, too short a
-        run, too coarse a log) is None.
+        The keys of :data:`METRIC_KEYS`: design.md section 11's, plus
+        ``sliding_max_steady``, max |S| per joint (rad/s) over the
+        chattering index's window. Per-joint values are lists of 3; a
+        value that the run cannot define (no disturbance, too short a run,
+        too coarse a log) is None.
     """
     time = np.asarray(result.time)
     sig = result.signals

@@ -55,7 +55,7 @@ def initial_state(diagram, scenario, params=None, outputs=None):
     Parameters
     ----------
     diagram : control.InterconnectedSystem
-        From :func:`flexforce.diagrams.hybrid_force_position`.
+        From :func:`flexforce.diagrams.hybrid.hybrid_force_position`.
     scenario : Scenario
     params : dict, optional
         Flat params of the run (python-control's ``params=``); the start

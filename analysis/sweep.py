@@ -1,11 +1,12 @@
 """Gain sweeps at scale: many points of a scenario, run in batches.
 
-A sweep takes a base scenario and a :class:`~flexforce.analysis.
-sweep_space.Space` (grids or samples over block parameters, addressed by
-their flat params keys), runs its points in chunks through a batch runner
-(the compiled batched engine, :func:`flexforce.analysis.simulate.
-simulate_batch`, by default), and stores each point's metrics, status and
-wall time in ``DIR/sweep.sqlite`` (:mod:`~flexforce.analysis.sweep_store`).
+A sweep takes a base scenario and a
+:class:`~flexforce.analysis.sweep_space.Space` (grids or samples over
+block parameters, addressed by their flat params keys), runs its points in
+chunks through a batch runner (the compiled batched engine,
+:func:`~flexforce.analysis.simulate.simulate_batch`, by default), and
+stores each point's metrics, status and wall time in ``DIR/sweep.sqlite``
+(:mod:`~flexforce.analysis.sweep_store`).
 Chunks run in this process, in local worker processes, or on a Dask
 cluster; each completed chunk is committed at once, so an interrupted
 sweep resumes where it stopped.

@@ -5,8 +5,8 @@ Table ``points``, one row per point:
 * ``point``: the point's index in the space (primary key);
 * one column per swept parameter, named as in the spec (``stc_beta``,
   ``stc_alpha[1]``), and ``params``: the same values as a JSON object;
-* every metric of design.md section 11 (:data:`~flexforce.analysis.
-  metrics.METRIC_KEYS`): a scalar metric in a column of its name, a
+* every metric of design.md section 11
+  (:data:`~flexforce.analysis.metrics.METRIC_KEYS`): a scalar metric in a column of its name, a
   per-joint metric in three columns ``name[0]``, ``name[1]``, ``name[2]``
   (the names of :meth:`SimulationResult.columns`); NULL where the run
   cannot define the value;

@@ -206,8 +206,9 @@ class MotorPDParams(BlockParams):
         super-twisting surface's 60 1/s.
     damping_ratio : float or array_like of 3
         zeta of the motor against the spring and the PD's stiffness, whose
-        frequency ``sqrt((Kp + K) / B)`` lies near the joints' modes (830
-        to 1130 rad/s): the PD's damping is all that damps them. 0.5 by
+        frequency ``sqrt((Kp + K) / B)`` (575 to 1000 rad/s with the
+        defaults) lies near the joints' modes (520 to 900 rad/s in the
+        paper's task): the PD's damping is all that damps them. 0.5 by
         default.
     motor_inertia, joint_stiffness : float or array_like of 3
         The controller's model of B (kg m^2) and K (N m/rad).

@@ -30,8 +30,8 @@ class WallParams(BlockParams):
     Parameters
     ----------
     normal : array_like of 3
-        Outward normal n of the wall, pointing into the wall from the robot
-        (the direction in which the robot pushes); normalised here.
+        Unit normal n of the wall, pointing into the wall from the robot's
+        side (the direction in which the robot pushes); normalised here.
     rest_position : array_like of 3
         A point p_e on the undeformed wall surface, m.
     stiffness : float

@@ -154,6 +154,9 @@ def circle(params=None, name="reference", robot=None, right=True,
     robot : RobotModel, optional
         When given, the whole circle is checked to be reachable with the
         arm configuration `right`, `elbow_up`.
+    right, elbow_up : bool, optional
+        The arm configuration of that check: right-handed and elbow up by
+        default; unused without `robot`.
     **overrides
         Fields of :class:`CircleParams` to change.
 

@@ -37,7 +37,8 @@ __all__ = [
     "mass_matrix", "coriolis", "coriolis_matrix", "gravity",
     "inverse_dynamics", "forward_dynamics", "wrist_position",
     "wrist_velocity", "wrist_jacobian", "wrist_jacobian_dot",
-    "inverse_kinematics", "jacobian_condition",
+    "inverse_kinematics", "inverse_kinematics_pose",
+    "inverse_kinematics_jet", "jacobian_condition",
 ]
 
 GRAVITY = (0.0, 0.0, -9.81)

@@ -99,8 +99,8 @@ def gaussian_noise(seed, step, channel):
     A counter-based generator: the value is a hash of ``(seed, step,
     channel)`` (splitmix64, then Box-Muller), so it needs no state, is the
     same in python-control and in the engine, and a batch member's noise
-    does not depend on the other members. Sensor kernels call it with
-    ``step = round(t / T_s)``.
+    does not depend on the other members. Sensor kernels call it through
+    :func:`held_noise`, with ``step = floor(t / T_s)``.
 
     Parameters
     ----------

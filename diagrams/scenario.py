@@ -52,7 +52,8 @@ class TaskSettings:
         Start t_s of the metrics' steady windows, s (design.md sec. 11).
     feedforward : str
         Force in the IDM's feed-forward: ``"desired"`` (F_d, smooth, the
-        default) or ``"measured"`` (F).
+        default) or ``"measured"`` (F; theta_d' and theta_d'' then leave
+        out the force's rate terms, see :mod:`flexforce.blocks.idm`).
     """
 
     horizon: float = 6.0
@@ -75,11 +76,11 @@ class ModelSettings:
     ----------
     mass_error : float
         Relative error of every link mass and inertia in the model of the
-        IKM, IDM, observer (e.g. 0.1: the model is 10% heavy), > -1.
+        IKM, IDM, observer (e.g. 0.1: the model is 10% heavy), >= -0.99.
     stiffness_error : float
-        Relative error of the modelled joint stiffness, > -1.
+        Relative error of the modelled joint stiffness, >= -0.99.
     inertia_error : float
-        Relative error of the modelled motor inertia, > -1.
+        Relative error of the modelled motor inertia, >= -0.99.
     """
 
     mass_error: float = 0.0

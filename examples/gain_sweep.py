@@ -2,7 +2,8 @@
 
 Each point is a run of the paper's task through the batched compiled
 engine; the results go to an SQLite file, and the report draws a heatmap of
-the post-disturbance force error and lists the best points.
+the force error before the payload arrives (``force_error_rms_N_pre``) and
+lists the best points by the in-plane tracking error.
 
     python examples/gain_sweep.py                     # 3 x 3 points, 6 s each
     python examples/gain_sweep.py --horizon 0.05      # a smoke run

@@ -62,13 +62,13 @@ from python-control's own interconnection.
 Compilation takes tens of seconds the first time: numba compiles every
 kernel (when its own cache is empty), then LLVM optimises them once more
 inside the fused loop; a cached diagram loads in well under a second.
-Helper processes, one per further CPU, compile some of the kernels
-meanwhile, each process those that call the same functions, then, while
-the fused loop compiles, the functions the caller runs next, such as a
-task's initial state (:mod:`.parallel`); ``flexforce run`` starts them
+Helper processes, one per further CPU and at most three
+(``FLEXFORCE_COMPILE_HELPERS`` sets their number), compile some of the
+kernels meanwhile, each process those that call the same functions, then,
+while the fused loop compiles, the functions the caller runs next, such as
+a task's initial state (:mod:`.parallel`); ``flexforce run`` starts them
 before its own imports, to compile what building the diagram needs
-(:mod:`.helpers`). The
-``flexforce`` command compiles at LLVM level 1 (``NUMBA_OPT=1`` unless
+(:mod:`.helpers`). The ``flexforce`` command compiles at LLVM level 1 (``NUMBA_OPT=1`` unless
 set), which on the paper's diagram shortened a first, uncached
 compilation by about a tenth (31.5 s to 28.3 s) and left the run's speed
 the same within 3 %; from Python, numba's default level 3 applies unless
@@ -83,9 +83,15 @@ and :mod:`.stability` RK4's stability about a state.
 
 Examples
 --------
+>>> from flexforce.analysis.simulate import initial_state
+>>> from flexforce.diagrams.hybrid import hybrid_force_position
+>>> from flexforce.diagrams.scenario import default_scenario
+>>> scenario = default_scenario()
+>>> diagram = hybrid_force_position(scenario)               # doctest: +SKIP
+>>> x0 = initial_state(diagram, scenario)                   # doctest: +SKIP
 >>> compiled = compile_diagram(diagram)                     # doctest: +SKIP
->>> result = compiled.simulate(0.5, x0=x0, params=[{"stc_alpha": 300},
-...                                                {"stc_alpha": 600}])
+>>> result = compiled.simulate(0.5, x0=x0, params=[
+...     {"stc_alpha": 300}, {"stc_alpha": 600}])            # doctest: +SKIP
 >>> result.output("tau[0]", member=1)                       # doctest: +SKIP
 """
 

@@ -612,7 +612,7 @@ class CompiledDiagram:
         -----
         RK4's region crosses the negative real axis at ``lambda dt =
         -2.785`` and the imaginary axis at ``|lambda dt| = 2.828``. In the
-        paper task the joints ring at 600 to 1200 rad/s, but the fastest
+        paper task the joints ring at 520 to 900 rad/s, but the fastest
         mode comes from the super-twisting term: about -1.5e4 rad/s at the
         start (a limit of 1.8e-4 s, so ``dt = 1e-4`` s has a margin of
         1.8) and about 4.7e3 rad/s once sliding (limit 6e-4 s). The check
