@@ -119,7 +119,7 @@ def controller_setup(name, scenario):
     Parameters
     ----------
     name : str
-        A key of :data:`CONTROLLERS`.
+        A key of :data:`~flexforce.analysis.compare_names.CONTROLLERS`.
     scenario : Scenario
 
     Returns
@@ -231,7 +231,18 @@ def _condition_part(name):
 
 
 def apply_condition(scenario, condition):
-    """Return `scenario` under `condition` (a name of :data:`CONDITIONS`).
+    """Return `scenario` under a named condition.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    condition : str
+        A name of :data:`~flexforce.analysis.compare_names.CONDITIONS`, or
+        names joined by ``+``.
+
+    Returns
+    -------
+    Scenario
 
     Raises
     ------
@@ -313,9 +324,10 @@ def run_pair(scenario, controller, condition, *, horizon=None, engine=None,
     ----------
     scenario : Scenario
     controller : str
-        A name of :data:`CONTROLLERS`.
+        A name of :data:`~flexforce.analysis.compare_names.CONTROLLERS`.
     condition : str
-        A name of :data:`CONDITIONS` (or a combination).
+        A name of :data:`~flexforce.analysis.compare_names.CONDITIONS` (or a
+        combination).
     horizon : float, optional
         Overrides the scenario's, s.
     engine : str, optional
@@ -416,7 +428,8 @@ def compare(scenario=None, controllers=DEFAULT_CONTROLLERS,
     scenario : Scenario, optional
         The task; the paper's by default.
     controllers, conditions : sequence of str
-        Names of :data:`CONTROLLERS` and :data:`CONDITIONS`.
+        Names of :data:`~flexforce.analysis.compare_names.CONTROLLERS` and
+        :data:`~flexforce.analysis.compare_names.CONDITIONS`.
     out_dir : path
     horizon : float, optional
         Overrides the scenario's, s. Below ``task.settling_time`` the

@@ -19,6 +19,10 @@ CONTROLLERS = {
 }
 """Controller names of :func:`.compare.controller_setup` and what each is."""
 
+REALISTIC = ("digital-1khz", "quantised", "noisy", "limited", "heavy-10",
+             "damped")
+"""The conditions that the condition ``realistic`` combines."""
+
 CONDITIONS = {
     "ideal": "the scenario as it is",
     "digital-1khz": "controller sampled at 1 kHz, zero-order hold",
@@ -32,13 +36,14 @@ CONDITIONS = {
     "light-10": "the controller's model 10 % light",
     "light-20": "the controller's model 20 % light",
     "damped": "physical joint damping of 5 % of critical at the start pose",
+    "realistic": " + ".join(REALISTIC),
 }
-REALISTIC = ("digital-1khz", "quantised", "noisy", "limited", "heavy-10",
-             "damped")
-CONDITIONS["realistic"] = " + ".join(REALISTIC)
 """Condition names of :func:`.compare.apply_condition`. ``digital-<f>khz``,
 ``heavy-<n>`` and ``light-<n>`` accept any number, and names joined by
 ``+`` combine (``digital-1khz+noisy``)."""
 
 DEFAULT_CONTROLLERS = tuple(CONTROLLERS)
+"""Controllers that ``flexforce compare`` runs by default: all of them."""
+
 DEFAULT_CONDITIONS = ("ideal", "digital-1khz")
+"""Conditions that ``flexforce compare`` runs by default."""

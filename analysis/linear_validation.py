@@ -21,7 +21,7 @@ growth ratios to six digits on the default points.
   0.1-0.2 s; the first 0.1 s hold the step's own transient).
 
 A mode growing at sigma 1/s multiplies the error by ``exp(0.2 sigma)``
-between the windows (:attr:`ValidationPoint.predicted_ratio`), so growth
+between the windows (``ValidationPoint.predicted_ratio``), so growth
 faster than about 1 1/s is seen; the validation points sit at 0.5, 0.9,
 1.1 and 2 times the boundary gain along rays of the (Kp, Ki) plane, where
 the linear model's growth rate is 2 1/s or more on the unstable side

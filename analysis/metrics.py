@@ -25,6 +25,8 @@ METRIC_KEYS = (
     "tau_peak_Nm", "sliding_max_steady", "wall_time_s", "simulated_s",
     "rhs_evaluations", "engine", "solver",
 )
+"""The keys of ``metrics.json``, in order: design.md section 11's, plus
+``sliding_max_steady`` and the run's bookkeeping."""
 
 
 def _rms(x, axis=0):
@@ -97,10 +99,10 @@ def compute_metrics(result, settling_time=1.0, disturbance_time=None,
     -------
     dict
         The keys of :data:`METRIC_KEYS`: design.md section 11's, plus
-        ``sliding_max_steady``, max |S| per joint (rad/s) over the
-        chattering index's window. Per-joint values are lists of 3; a
-        value that the run cannot define (no disturbance, too short a run,
-        too coarse a log) is None.
+        ``sliding_max_steady``, the largest ``abs(S)`` per joint (rad/s)
+        in the chattering index's window. Per-joint values are lists of
+        3; a value that the run cannot define (no disturbance, too short a
+        run, too coarse a log) is None.
     """
     time = np.asarray(result.time)
     sig = result.signals

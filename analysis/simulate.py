@@ -316,9 +316,10 @@ def simulate_batch(diagram, scenario, params, *, horizon=None, threads=None):
 
 
 def member_result(batch, member, meta):
-    """One member of an engine batch as a :class:`SimulationResult`.
+    """One member of an engine batch as a result of its own.
 
-    A stopped member keeps the rows logged before its stop (the engine
+    Returns a :class:`~flexforce.analysis.results.SimulationResult`. A
+    stopped member keeps the rows logged before its stop (the engine
     leaves the later rows NaN).
     """
     outputs, states = batch.outputs[member], batch.states[member]

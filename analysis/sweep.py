@@ -66,6 +66,7 @@ __all__ = ["sweep", "run_sweep", "run_chunk", "classify", "SweepSummary",
            "UNSTABLE_GROWTH"]
 
 STATUSES = ("ok", "unstable", "diverged")
+"""The statuses of a sweep's points (see above)."""
 
 DEFAULT_CHUNK_SIZE = 8
 """Points per chunk: one batch of the engine, one transaction."""

@@ -6,13 +6,14 @@ Table ``points``, one row per point:
 * one column per swept parameter, named as in the spec (``stc_beta``,
   ``stc_alpha[1]``), and ``params``: the same values as a JSON object;
 * every metric of design.md section 11
-  (:data:`~flexforce.analysis.metrics.METRIC_KEYS`): a scalar metric in a column of its name, a
-  per-joint metric in three columns ``name[0]``, ``name[1]``, ``name[2]``
-  (the names of :meth:`SimulationResult.columns`); NULL where the run
-  cannot define the value;
+  (:data:`~flexforce.analysis.metrics.METRIC_KEYS`): a scalar metric in a
+  column of its name, a per-joint metric in three columns ``name[0]``,
+  ``name[1]``, ``name[2]`` (the names of
+  :meth:`~flexforce.analysis.results.SimulationResult.columns`); NULL where
+  the run cannot define the value;
 * ``status`` (``ok``, ``unstable`` or ``diverged``) and ``reason``;
 * ``scenario_hash`` (``Scenario.digest()``) and ``space_hash``
-  (:meth:`Space.digest`).
+  (:meth:`~flexforce.analysis.sweep_space.Space.digest`).
 
 ``wall_time_s`` is one of the metrics: the point's share of its batch.
 Table ``sweep`` holds key/value text: both hashes, the scenario as TOML,
@@ -56,7 +57,8 @@ JOINTS = 3
 
 
 def metric_columns():
-    """Column names of the metrics, in :data:`METRIC_KEYS` order."""
+    """Column names of the metrics, in
+    :data:`~flexforce.analysis.metrics.METRIC_KEYS` order."""
     columns = []
     for key in METRIC_KEYS:
         if key in JOINT_METRIC_KEYS:
@@ -218,7 +220,7 @@ class SweepStore:
         ----------
         rows : list of dict
             ``point``, ``values`` (name to value), ``metrics`` (as
-            :func:`compute_metrics` returns them, or None), ``status``,
+            :func:`.metrics.compute_metrics` returns them, or None), ``status``,
             ``reason``.
         """
         columns = (["point"] + self.names + ["params"] + metric_columns()

@@ -105,7 +105,7 @@ def force_pi_update(t, x, u, p):
     u : ndarray, shape (2,)
         ``F, F_d``, N.
     p : ndarray
-        :meth:`ForcePIParams.pack`.
+        :meth:`ForcePIParams.pack <flexforce.blocks.params.BlockParams.pack>`.
     """
     dx = np.empty(5)
     dx[0] = u[1] - u[0]

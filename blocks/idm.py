@@ -147,7 +147,7 @@ def idm_output(t, x, u, p):
     u : ndarray, shape (16,)
         ``q_d, dq_d, ddq_d, dddq_d, ddddq_d`` (each 3), then ``F_ff``.
     p : ndarray
-        :meth:`IDMParams.pack`.
+        :meth:`IDMParams.pack <flexforce.blocks.params.BlockParams.pack>`.
     """
     h = p[_H]
     brackets = _brackets(p, u)

@@ -146,7 +146,7 @@ def ikm_output(t, x, u, p):
         ``p_d, dp_d, ddp_d, dddp_d, ddddp_d`` (each 3), then ``dx,
         dx_d1 .. dx_d4``.
     p : ndarray
-        :meth:`IKMParams.pack`.
+        :meth:`IKMParams.pack <flexforce.blocks.params.BlockParams.pack>`.
 
     Returns
     -------

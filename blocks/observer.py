@@ -209,7 +209,7 @@ def observer_update(t, x, u, p):
     u : ndarray, shape (12,)
         ``theta, dtheta, tau, f`` (f: force on the environment).
     p : ndarray
-        :meth:`ObserverParams.pack`.
+        :meth:`ObserverParams.pack <flexforce.blocks.params.BlockParams.pack>`.
     """
     theta, force = u[0:3], u[9:12]
     robot = p[_ROBOT:_ROBOT + ROBOT_VECTOR_SIZE]

@@ -136,7 +136,7 @@ def plant_update(t, x, u, p):
     u : ndarray, shape (6,)
         Motor torque ``tau`` and contact force ``f`` (on the environment).
     p : ndarray
-        :meth:`PlantParams.pack`.
+        :meth:`PlantParams.pack <flexforce.blocks.params.BlockParams.pack>`.
     """
     q, dq, dtheta = x[0:3], x[3:6], x[9:12]
     robot = p[_ROBOT:_ROBOT + ROBOT_VECTOR_SIZE]

@@ -38,7 +38,7 @@ __all__ = [
     "inverse_dynamics", "forward_dynamics", "wrist_position",
     "wrist_velocity", "wrist_jacobian", "wrist_jacobian_dot",
     "inverse_kinematics", "inverse_kinematics_pose",
-    "inverse_kinematics_jet", "jacobian_condition",
+    "inverse_kinematics_jet", "jacobian_condition", "rnea_pose",
 ]
 
 GRAVITY = (0.0, 0.0, -9.81)

@@ -38,6 +38,11 @@ autodoc_typehints = "none"
 # them would document each one twice.
 numpydoc_show_class_members = False
 numpydoc_xref_param_type = False
+# Every cross-reference must resolve (with -W, an unresolved one fails the
+# build), but for python-control's and scikit-fuzzy's names: without
+# internet access there is no intersphinx inventory to link them to.
+nitpicky = True
+nitpick_ignore_regex = [(r"py:.*", r"(control|skfuzzy)(\..*)?")]
 
 
 class FlexforceModules(SphinxDirective):

@@ -24,7 +24,7 @@ objects, and turns it into one compiled loop:
   lives in a cache directory under a name derived from a hash of its text
   (which records the digests of the kernels' source files), so numba's
   ``cache=True`` keeps the machine code between processes.
-  :attr:`CompiledDiagram.compile_time` reports the one-off cost.
+  ``CompiledDiagram.compile_time`` reports the one-off cost.
 * **Integration.** Fixed-step classical Runge-Kutta (RK4), ``dt = 1e-4`` s
   by default, or forward Euler (``method="euler"``), with the diagram's
   outputs and states logged every ``log_every`` steps into preallocated

@@ -205,7 +205,7 @@ def generate_source(system, blocks, groups, digests):
 
     The evaluation calls each block's kernels in the order of `groups`.
     A block without feedthrough gets a zero input vector (its output must
-    not depend on it, which :func:`check_block` verifies). A feedthrough
+    not depend on it, which :func:`.graph.check_block` verifies). A feedthrough
     block first gathers its inputs from the outputs computed before it. A
     cycle group sweeps over its blocks, evaluating a block again only when
     its gathered inputs differ, bit for bit, from the ones its outputs came

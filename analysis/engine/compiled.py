@@ -42,7 +42,7 @@ def compile_diagram(system, *, cache_dir=None, announce=True, helpers=None,
         whose subsystems are :class:`~flexforce.blocks.system.KernelSystem`.
     cache_dir : str or Path, optional
         Where the generated source and numba's machine code are kept;
-        :func:`cache_directory` by default.
+        :func:`~flexforce.analysis.engine.codegen.cache_directory` by default.
     announce : bool, optional
         Print a message on stderr when the diagram is compiled for the
         first time (it takes tens of seconds).
@@ -420,7 +420,7 @@ class CompiledDiagram:
         dt : float, optional
             Integration step, s (1e-4 by default).
         x0 : array_like, shape (nstates,) or (N, nstates), optional
-            Initial states in :attr:`state_labels` order; zeros by default.
+            Initial states in ``state_labels`` order; zeros by default.
         params : dict or sequence of dict, optional
             Flat parameter dicts as python-control's ``params=`` takes
             them (``{"stc_alpha": 300}``); a sequence makes a batch, one

@@ -129,7 +129,7 @@ def evaluation_order(system, blocks):
     diagram's controller and switching block are one (tau needs sgn, sgn
     needs S, S does not need sgn), so such a group is evaluated repeatedly
     until its inputs repeat, which is how python-control's sweep settles
-    it; see :func:`generate_source`.
+    it; see :func:`~flexforce.analysis.engine.codegen.generate_source`.
     """
     owner = np.empty(system.connect_map.shape[1], dtype=int)
     for block in blocks:

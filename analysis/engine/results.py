@@ -50,7 +50,8 @@ class SimulationResult:
     wall_time : float
         Seconds in the compiled loop (the whole batch).
     compile_time : float
-        One-off seconds of :func:`compile_diagram`.
+        One-off seconds of
+        :func:`~flexforce.analysis.engine.compiled.compile_diagram`.
     """
 
     def __init__(self, time, outputs, states, output_labels, state_labels,

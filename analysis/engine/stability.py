@@ -9,7 +9,8 @@ import numpy as np
 
 @dataclasses.dataclass
 class StabilityReport:
-    """Linear stability of RK4 about one state; see :meth:`rk4_stability`.
+    """Linear stability of RK4 about one state; see
+    :meth:`~flexforce.analysis.engine.compiled.CompiledDiagram.rk4_stability`.
 
     Attributes
     ----------
