@@ -151,6 +151,23 @@ def test_realism_table_in_a_scenario_file(tmp_path):
             load_scenario(path)
 
 
+def test_a_controller_rate_off_the_default_step_is_held(monkeypatch):
+    # As in a new process, where the fused loop's machine code is loaded
+    # from the cache with a probe run at the engine's default step.
+    monkeypatch.setattr(engine.codegen, "_MODULES", {})
+    base = default_scenario()
+    scenario = apply_condition(base.replace(task=dataclasses.replace(
+        base.task, horizon=0.003)), "digital-3khz")
+    assert scenario.solver.dt < 1e-4
+    result = simulate(hybrid_force_position(scenario), scenario,
+                      engine="compiled")
+    assert result.time[-1] == pytest.approx(0.003)
+    # Held over each sample period of 1/3000 s: at most one change per
+    # period, where the 10 kHz log would show one per sample unheld.
+    changes = np.count_nonzero(np.diff(result.signals["tau"][:, 0]))
+    assert 0 < changes <= 0.003 * 3000
+
+
 def test_conditions_set_what_they_name():
     base = default_scenario()
     digital = apply_condition(base, "digital-4khz")

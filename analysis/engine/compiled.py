@@ -556,7 +556,10 @@ class CompiledDiagram:
         """
         for kernel in kernels:
             kernel.compile(SIGNATURE)
-        self.simulate(0.0, state_bound=-1.0)
+        # Every block continuous: a sampled block's period need not be a
+        # multiple of the default step that this call takes.
+        self.simulate(0.0, state_bound=-1.0,
+                      sample_periods=dict.fromkeys(self._block_names))
 
     def __getstate__(self):
         return dict(self.__dict__, system=None, _module=None, _blocks=None,
