@@ -1,14 +1,16 @@
 """The ``flexforce`` command line.
 
-Every subcommand reports bad input (a scenario key, an option, a file) in
-one line without a traceback and exits with status 2 (set FLEXFORCE_DEBUG=1
-for the traceback); a diverged simulation exits with status 1 after
-writing what it computed.
+Every subcommand reports bad input (a scenario key, an option, a file, an
+output path it cannot write) in one line without a traceback and exits with
+status 2 (set FLEXFORCE_DEBUG=1 for the traceback); a diverged simulation
+exits with status 1 after writing what it computed, an interrupted command
+(Ctrl-C) with status 130.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from importlib import import_module
@@ -35,13 +37,14 @@ def _version():
 
 
 def positive_float(text):
-    """argparse type: a number > 0."""
+    """argparse type: a finite number > 0."""
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be a number, got {text!r}")
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, "
+                                         f"got {text}")
     return value
 
 
@@ -78,11 +81,17 @@ def _cmd_scenario_show(args):
 
 
 def _cmd_free_response(args):
+    out = Path(args.out)
+    # Checked before simulating, and matplotlib would add ".png" itself.
+    if out.suffix.lower() not in (".png", ".svg", ".pdf") or out.is_dir():
+        raise ValueError(f"--out: a picture file ending in .png, .svg or "
+                         f".pdf, got {args.out!r}")
     from .free_response import free_response, plot_free_response
     response = free_response(horizon=args.horizon)
-    path = plot_free_response(response, Path(args.out))
+    path = plot_free_response(response, out)
     print(f"wrote {path}; dominant deflection frequencies "
-          f"{[round(f) for f in response['frequencies_hz']]} Hz")
+          f"{[round(f) for f in response['frequencies_hz']]} Hz (to within "
+          f"1 / horizon = {1.0 / args.horizon:.3g} Hz)")
     return 0
 
 
@@ -150,11 +159,21 @@ def main(argv=None):
         print(f"flexforce: {error}; the run up to the stop was written",
               file=sys.stderr)
         return 1
-    except ValueError as error:
+    except (ValueError, OSError) as error:
         if os.environ.get("FLEXFORCE_DEBUG"):
             raise
-        print(f"flexforce: error: {error}", file=sys.stderr)
+        print(f"flexforce: error: {_message(error)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("flexforce: interrupted", file=sys.stderr)
+        return 130
+
+
+def _message(error):
+    """One line for an error; an OSError names its file."""
+    if isinstance(error, OSError) and error.filename is not None:
+        return f"{error.filename}: {error.strerror}"
+    return str(error)
 
 
 if __name__ == "__main__":

@@ -53,9 +53,9 @@ def register(commands):
     parser.add_argument("--amplitude", type=positive_float,
                         help="amplitude A of S for the describing-function "
                              "gains (default for describing: stc_phi)")
-    parser.add_argument("--grid", type=_count, default=10,
-                        help="points per axis of the relinearised maps "
-                             "(default 10; the (Kp, Ki) map uses 4x)")
+    parser.add_argument("--grid", type=_grid_size, default=10,
+                        help="points per axis of the relinearised maps, "
+                             ">= 2 (default 10; the (Kp, Ki) map uses 4x)")
     parser.add_argument("--no-validate", action="store_true",
                         help="skip the nonlinear simulations")
     parser.add_argument("--engine", default="auto",
@@ -76,6 +76,15 @@ def _count(text):
         raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}")
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
+
+
+def _grid_size(text):
+    """argparse type: points per axis of a map, >= 2 (a contour needs 2)."""
+    import argparse
+    value = _count(text)
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"must be >= 2, got {text}")
     return value
 
 

@@ -387,13 +387,17 @@ def write_diagram(diagram, out_path, clusters=LOOP_CLUSTERS):
         After writing the DOT file, if a picture was asked for and
         Graphviz's ``dot`` is not installed.
     ValueError
-        If the suffix is neither ``.dot`` nor a rendered format.
+        If the suffix is neither ``.dot`` nor a rendered format, or
+        `out_path` is a folder.
     """
     out_path = Path(out_path)
     suffix = out_path.suffix.lstrip(".").lower()
     if suffix != "dot" and suffix not in RENDERED_FORMATS:
         raise ValueError(f"--out: must end in .dot, .svg or .png, got "
                          f"{out_path.name!r}")
+    if out_path.is_dir():
+        raise ValueError(f"--out: {str(out_path)!r} is a folder; give a "
+                         f"file name ending in .dot, .svg or .png")
     out_path.parent.mkdir(parents=True, exist_ok=True)
     dot_path = out_path.with_suffix(".dot")
     dot_path.write_text(diagram_dot(diagram, clusters))

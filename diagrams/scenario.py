@@ -379,6 +379,9 @@ def scenario_from_dict(document, base=None):
                     getattr(base, field), sub, path, skip)
             elif path in containers and isinstance(value, dict):
                 visit(value, path)
+            elif path in containers:
+                raise ScenarioError(f"{path}: must be a table ([{path}]), "
+                                    f"got {value!r}")
             else:
                 level = [p for p in set(by_path) | containers
                          if p.count(".") == path.count(".")
@@ -403,9 +406,13 @@ def load_scenario(path=None):
         return default_scenario()
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as error:
         raise ScenarioError(f"{path}: cannot read: {error.strerror}") from None
+    except UnicodeDecodeError as error:
+        raise ScenarioError(f"{path}: not a UTF-8 text file (TOML is "
+                            f"UTF-8): {error.reason} at byte "
+                            f"{error.start}") from None
     try:
         document = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:

@@ -60,6 +60,7 @@ mass_error = 0.1
     ("[controler]\nx = 1\n", "controler: unknown table or key"),
     ("[solver]\nengine = \"fast\"\n", "solver.engine: must be one of"),
     ("[task.circle]\nradius = 0\n", "task.circle.radius: must be > 0"),
+    ("controller = 3\n", "controller: must be a table ([controller]), got 3"),
 ])
 def test_bad_values_name_the_key_path(text, message):
     with pytest.raises(ScenarioError) as caught:
@@ -86,6 +87,29 @@ def test_cli_reports_a_missing_file_and_bad_toml(tmp_path, capsys):
     path.write_text("[task\n")
     assert main(["scenario", "show", str(path)]) == 2
     assert "not valid TOML" in capsys.readouterr().err
+    path.write_bytes(b"\xff\xfe[task]\n")
+    assert main(["scenario", "show", str(path)]) == 2
+    assert capsys.readouterr().err.startswith(
+        f"flexforce: error: {path}: not a UTF-8 text file")
+
+
+def test_cli_reports_an_output_path_it_cannot_write(tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    assert main(["run", "--horizon", "0.001", "--engine", "python-control",
+                 "--out", str(blocker / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"flexforce: error: {blocker / 'out'}: Not a directory"
+    assert helpers._WAITING == []
+    # The engine's step must divide the horizon.
+    assert main(["run", "--horizon", "0.01234", "--quiet",
+                 "--out", str(tmp_path / "run")]) == 2
+    assert capsys.readouterr().err.strip().endswith(
+        "horizon: 0.01234 s is not a whole number of steps solver.dt = "
+        "0.0001 s (set task.horizon or --horizon to a multiple of it)")
+    # free-response checks its picture's name before simulating.
+    assert main(["free-response", "--out", str(tmp_path)]) == 2
+    assert "--out: a picture file ending in .png" in capsys.readouterr().err
 
 
 def test_scenario_show_prints_the_default(capsys):
@@ -112,4 +136,9 @@ def test_cli_parses_and_refuses_options_without_the_heavy_imports():
     done = subprocess.run([sys.executable, "-c", script], capture_output=True,
                           text=True, check=True)
     assert done.stdout.split("\n")[0] == "2 []"
-    assert "--horizon: must be > 0, got -1" in done.stderr
+    assert "--horizon: must be a finite number > 0, got -1" in done.stderr
+    for bad in (["run", "--horizon", "inf"], ["run", "--horizon", "nan"],
+                ["linearize", "--grid", "1"]):
+        with pytest.raises(SystemExit) as stop:
+            main(bad)
+        assert stop.value.code == 2

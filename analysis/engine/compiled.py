@@ -149,12 +149,22 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None,
     """
     from ..simulate import compile_for_task, engine_outputs, initial_state
 
+    _check_horizon(horizon, scenario.solver.dt)
     compiled = compile_for_task(diagram)
     if initial is None:
         initial = initial_state(diagram, scenario, params,
                                 engine_outputs(compiled))
     return run_compiled(compiled, scenario, horizon=horizon, initial=initial,
                         params=params, progress=progress)
+
+
+def _check_horizon(horizon, dt):
+    """A task's horizon must be a whole number of the engine's steps."""
+    steps = horizon / dt
+    if not abs(steps - round(steps)) <= 1e-6 * max(steps, 1.0):
+        raise ValueError(f"horizon: {horizon:g} s is not a whole number of "
+                         f"steps solver.dt = {dt:g} s (set task.horizon or "
+                         f"--horizon to a multiple of it)")
 
 
 def run_compiled(compiled, scenario, *, horizon, initial, params=None,
@@ -194,6 +204,7 @@ def run_compiled(compiled, scenario, *, horizon, initial, params=None,
     from ..simulate import DIVERGENCE_BOUND, _steps_per_log, member_result
 
     solver = scenario.solver
+    _check_horizon(horizon, solver.dt)
     result = compiled.simulate(
         horizon, dt=solver.dt, x0=initial, params=params or {},
         log_every=_steps_per_log(solver), state_bound=DIVERGENCE_BOUND)
