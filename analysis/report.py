@@ -79,6 +79,11 @@ def write_report(path, scenario, result, metrics, figures=()):
     path = Path(path)
     m = metrics
     lines = [f"# flexforce run: scenario \"{scenario.name}\"", ""]
+    if result.meta.get("status") == "diverged":
+        lines += [f"**The simulation diverged** and stopped after "
+                  f"{m['simulated_s']:.4g} s of the {scenario.task.horizon:g}"
+                  f" s asked for: {result.meta.get('reason')}. Everything "
+                  f"below covers only the part before the stop.", ""]
     lines += [
         f"Task: circle of radius {scenario.circle.radius} m about "
         f"{np.round(scenario.circle.centre, 4).tolist()} m in the "

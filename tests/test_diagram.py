@@ -8,6 +8,7 @@ import pytest
 
 from flexforce.analysis.metrics import METRIC_KEYS
 from flexforce.analysis.engine import compile_diagram
+from flexforce.analysis.errors import SimulationDiverged
 from flexforce.analysis.run import run_scenario, scenario_metrics
 from flexforce.analysis.simulate import engine_outputs, initial_state, simulate
 from flexforce.blocks.params import signals
@@ -75,7 +76,6 @@ def test_two_sources_for_one_input_are_an_error():
 
 
 def test_initial_state_from_engine_outputs_matches_python_control(diagram):
-    from flexforce.analysis.engine import compile_diagram
     params = {"stc_beta": 55.0}
     compiled = compile_diagram(diagram, announce=False)
     by_engine = initial_state(diagram, SCENARIO, params,
@@ -211,6 +211,23 @@ def test_run_writes_signals_metrics_figures_and_report(tmp_path):
                           result.time)
     assert scenario_metrics(result, SCENARIO)["flex_max_rad"] == \
         metrics["flex_max_rad"]
+
+
+def test_a_diverged_run_writes_what_it_computed_and_says_so(tmp_path):
+    base = default_scenario()
+    # An observer this fast is beyond RK4's reach at dt = 1e-4 s.
+    scenario = base.replace(observer=dataclasses.replace(base.observer,
+                                                         gain=1e6))
+    with pytest.raises(SimulationDiverged) as stop:
+        run_scenario(scenario, tmp_path, horizon=0.01, progress=False,
+                     log=lambda *a: None)
+    simulated = stop.value.result.time[-1]
+    assert simulated < 0.01
+    report = (tmp_path / "report.md").read_text()
+    assert "**The simulation diverged**" in report
+    assert stop.value.result.meta["reason"] in report
+    saved = np.load(tmp_path / "signals.npz")
+    assert saved["F"].shape[0] == stop.value.result.time.size
 
 
 @pytest.mark.slow
