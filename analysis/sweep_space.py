@@ -47,9 +47,14 @@ from flexforce.diagrams.scenario import Scenario
 from .errors import FlexforceError
 
 __all__ = ["ParamSpec", "Space", "PointBuilder", "parse_param",
-           "SAMPLERS"]
+           "SAMPLERS", "MAX_POINTS"]
 
 SAMPLERS = ("lhs", "random")
+
+MAX_POINTS = 1_000_000
+"""Most points in one sweep: the space and every point's row are held in
+memory, and at a second or so per point on two cores a million points is
+already weeks of work; split a larger study into sweeps."""
 
 _KEY = re.compile(r"^(?P<key>[A-Za-z_][A-Za-z0-9_]*)(?:\[(?P<index>\d+)\])?$")
 
@@ -233,7 +238,7 @@ class Space:
     ------
     FlexforceError
         For a bad spec, no parameter, the same parameter twice, a bad
-        sample count or sampler.
+        sample count or sampler, or more than :data:`MAX_POINTS` points.
     """
 
     def __init__(self, params, samples=None, seed=0, sampler="lhs"):
@@ -268,6 +273,11 @@ class Space:
         if sampler not in SAMPLERS:
             raise FlexforceError(f"--sampler: must be one of "
                                  f"{', '.join(SAMPLERS)}, got {sampler!r}")
+        size = samples if samples is not None else math.prod(
+            len(s.values) if s.kind == "list" else s.count for s in specs)
+        if size > MAX_POINTS:
+            raise FlexforceError(f"the space has {size:,} points; a sweep "
+                                 f"takes at most {MAX_POINTS:,} (split it)")
         self.specs = specs
         self.samples = samples
         self.seed = int(seed)
@@ -342,6 +352,24 @@ class _Slot:
     value: object        # the scenario's value
 
 
+def _check_reachable(scenario):
+    """Raise ValueError if the scenario's circle leaves the arm's reach.
+
+    The circle's parameters change per point without rebuilding the
+    diagram, so the reference's own check (at construction) does not see
+    them; a member's initial state would then fail and stop its batch.
+    """
+    from flexforce.blocks.reference import circle_points
+    from flexforce.blocks.robot import inverse_kinematics
+    try:
+        inverse_kinematics(circle_points(scenario.circle), scenario.robot,
+                           scenario.ikm.right, scenario.ikm.elbow_up)
+    except ValueError as error:
+        raise ValueError(f"the circle of radius {scenario.circle.radius:g} m"
+                         f" about {scenario.circle.centre.tolist()} m leaves "
+                         f"the arm's reach: {error}") from None
+
+
 class PointBuilder:
     """Turns a point's values into its scenario and its flat params.
 
@@ -374,7 +402,8 @@ class PointBuilder:
         Each key must be a numeric parameter of a block (or a choice, for
         a list of strings), each joint index in range, and each value
         accepted by the block's parameters on its own, so that a negative
-        gain is reported before any run.
+        gain is reported before any run; a value of the reference's must
+        also keep the whole circle within the arm's reach.
 
         Raises
         ------
@@ -418,7 +447,9 @@ class PointBuilder:
                 (spec.start, spec.stop) if spec.count is None else spec.grid()
             for v in values:
                 try:
-                    self.build({spec.name: v})
+                    point, _ = self.build({spec.name: v})
+                    if slot.block == "reference":
+                        _check_reachable(point)
                 except ValueError as error:
                     raise FlexforceError(f"--param {spec.text}: "
                                          f"{error}") from None

@@ -224,6 +224,11 @@ def test_a_point_changes_the_scenario_as_its_tables_do():
     (["stc_beta=1,2"], {"samples": 0}, "--samples: must be a whole number "
                                        ">= 1, got 0"),
     ([], {}, "no parameters to sweep"),
+    (["stc_beta=1:2:1001", "stc_alpha=1:2:1000"], {},
+     "the space has 1,001,000 points; a sweep takes at most 1,000,000"),
+    (["stc_beta=1:2"], {"samples": 10 ** 7}, "10,000,000 points"),
+    (["ref_radius=0.1,5"], {}, "ref_radius=0.1,5: the circle of radius 5 m "
+                               "about .* leaves the arm's reach"),
 ])
 def test_bad_specs_are_refused_before_any_run(tmp_path, specs, options,
                                               message):
