@@ -19,7 +19,7 @@ from flexforce.blocks.plant import static_motor_angles
 from flexforce.blocks.reference import circle_output
 from flexforce.blocks.robot import BATCH_LOOPS, inverse_kinematics
 
-from .errors import SimulationDiverged
+from .errors import SimulationDiverged, state_stop_reason
 from .results import SimulationResult, group_signals
 
 __all__ = ["initial_state", "compile_for_task", "simulate", "simulate_batch",
@@ -187,8 +187,9 @@ def _simulate_python_control(diagram, scenario, horizon, params, x0,
 
     def counted_rhs(t, x, u):
         seen["count"] += 1
-        if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > DIVERGENCE_BOUND:
-            raise _Diverged(t)
+        bad = ~(np.abs(x) <= DIVERGENCE_BOUND)
+        if bad.any():
+            raise _Diverged(t, int(np.argmax(bad)), float(x[np.argmax(bad)]))
         if t >= seen["next"]:
             seen["t"].append(t)
             seen["x"].append(np.array(x))
@@ -210,9 +211,9 @@ def _simulate_python_control(diagram, scenario, horizon, params, x0,
                                   max_step=solver.max_step))
     except _Diverged as stop:
         partial = _partial_result(diagram, seen, params, meta, start)
-        partial.meta["reason"] = (f"state non-finite or beyond "
-                                  f"{DIVERGENCE_BOUND:g} at t = "
-                                  f"{stop.time:.4f} s")
+        partial.meta["reason"] = state_stop_reason(
+            stop.time, diagram.state_labels[stop.index], stop.value,
+            DIVERGENCE_BOUND)
         raise SimulationDiverged(
             f"simulation diverged: {partial.meta['reason']}", partial) from None
     except RuntimeError as error:
@@ -241,9 +242,9 @@ def _simulate_python_control(diagram, scenario, horizon, params, x0,
 
 
 class _Diverged(Exception):
-    def __init__(self, time):
+    def __init__(self, time, index, value):
         super().__init__(time)
-        self.time = time
+        self.time, self.index, self.value = time, index, value
 
 
 def _partial_result(diagram, seen, params, meta, start):

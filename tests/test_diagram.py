@@ -230,6 +230,22 @@ def test_a_diverged_run_writes_what_it_computed_and_says_so(tmp_path):
     assert saved["F"].shape[0] == stop.value.result.time.size
 
 
+def test_python_control_names_the_state_that_left_its_bound(diagram,
+                                                           monkeypatch):
+    from flexforce.analysis import simulate as simulate_module
+    # A bound of 1 that the start itself breaks: the first state beyond it
+    # is the one to name, at t = 0.
+    monkeypatch.setattr(simulate_module, "DIVERGENCE_BOUND", 1.0)
+    x0 = initial_state(diagram, SCENARIO)
+    first = int(np.argmax(np.abs(x0) > 1.0))
+    assert abs(x0[first]) > 1.0
+    with pytest.raises(SimulationDiverged) as stop:
+        simulate(diagram, SCENARIO, horizon=0.001)
+    assert stop.value.result.meta["reason"] == (
+        f"t = 0 s: state {diagram.state_labels[first]} = {x0[first]:.6g} "
+        f"exceeds the bound 1")
+
+
 @pytest.mark.slow
 def test_the_paper_task_meets_its_acceptance_thresholds():
     # The full 6-s task of issue 4 with the compiled engine.

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import state_stop_reason
 from .codegen import (BAD_SIGNAL, BAD_STATE, OUTPUT_BOUND, RUNNING,
                       STATE_BOUND, UNSETTLED)
 
 
 _REASONS = {
-    BAD_STATE: "state {label} is not finite ({value:g})",
-    STATE_BOUND: "state {label} = {value:.6g} exceeds the bound {bound:g}",
     BAD_SIGNAL: "signal {label} is not finite ({value:g})",
     OUTPUT_BOUND: "output {label} = {value:.6g} exceeds the bound {bound:g}",
     UNSETTLED: "algebraic loop: the outputs of the blocks {label} did not "
@@ -87,9 +86,13 @@ class SimulationResult:
                 status.append("finished")
                 reasons.append(None)
                 continue
+            status.append("stopped")
+            stop_time[m] = when
             if code in (BAD_STATE, STATE_BOUND):
-                label, bound = compiled.state_labels[where], state_bound
-            elif code == BAD_SIGNAL:
+                reasons.append(state_stop_reason(
+                    when, compiled.state_labels[where], value, state_bound))
+                continue
+            if code == BAD_SIGNAL:
                 label, bound = compiled._signal_labels[where], None
             elif code == UNSETTLED:
                 label = ", ".join(repr(n) for n in compiled.cycles[where])
@@ -97,8 +100,6 @@ class SimulationResult:
             else:
                 label = compiled.output_labels[bound_rows[where]]
                 bound = bound_values[where]
-            status.append("stopped")
-            stop_time[m] = when
             reasons.append(f"t = {when:.6g} s: " + _REASONS[code].format(
                 label=label, value=value, bound=bound))
         return cls(time_grid, log_y, log_x, output_labels, state_labels,
