@@ -211,6 +211,11 @@ def parse_param(text):
     if any(not item for item in items):
         raise FlexforceError(f"--param {text}: an empty value in the list")
     values = tuple(_list_value(item) for item in items)
+    for item, value in zip(items, values):
+        if isinstance(value, str) and item.lower().lstrip("+-") in (
+                "nan", "inf", "infinity"):
+            raise FlexforceError(f"--param {text}: values must be finite, "
+                                 f"got {item}")
     repeated = sorted({str(v) for v in values if values.count(v) > 1})
     if repeated:
         raise FlexforceError(f"--param {text}: repeated value(s) "

@@ -110,6 +110,7 @@ class SweepStore:
         self._lock = _lock_folder(self.directory)
         try:
             self.scenario_hash = scenario.digest()
+            self.horizon = scenario.task.horizon
             self.space_hash = space.digest()
             self.names = space.names
             clashes = set(self.names) & set(metric_columns()) | (
@@ -174,9 +175,13 @@ class SweepStore:
     def _check(self, meta, resume):
         differences = []
         if meta.get("scenario_hash") != self.scenario_hash:
+            stored = float(meta.get("horizon_s", "nan"))
+            horizon = (f", horizon {stored:g} s where this one has "
+                       f"{self.horizon:g} s" if stored != self.horizon
+                       else "")
             differences.append(
                 f"another scenario ('{meta.get('scenario_name')}', hash "
-                f"{meta.get('scenario_hash')}; this one is "
+                f"{meta.get('scenario_hash')}{horizon}; this one is "
                 f"{self.scenario_hash})")
         if meta.get("space_hash") != self.space_hash:
             space = json.loads(meta.get("space", "{}"))

@@ -216,6 +216,7 @@ def test_a_point_changes_the_scenario_as_its_tables_do():
     (["stc_beta=10:200:1"], {}, "COUNT must be >= 2"),
     (["stc_beta=10:200"], {}, "a grid needs a count"),
     (["stc_beta=1,x"], {}, "stc_beta takes numbers"),
+    (["stc_beta=nan,1"], {}, "values must be finite, got nan"),
     (["stc_beta=1,1"], {}, "repeated value"),
     (["stc_beta=1,2", "stc_beta=3"], {}, "given twice"),
     (["stc_beta=1,2", "stc_beta[0]=3"], {}, "swept as a whole too"),
@@ -455,7 +456,9 @@ def test_a_folder_of_another_sweep_is_refused_unless_overwritten(tmp_path):
         sweep(default_scenario(), ["stc_beta=10:200:5"], tmp_path,
               runner=synthetic_runner, horizon=SYNTHETIC_HORIZON,
               resume=True, progress=False)
-    with pytest.raises(ValueError, match="another scenario"):
+    with pytest.raises(ValueError, match=f"another scenario .*, horizon "
+                                         f"{SYNTHETIC_HORIZON:g} s where "
+                                         f"this one has 2.9 s"):
         sweep(default_scenario(), SYNTHETIC_SPACE, tmp_path,
               runner=synthetic_runner, horizon=2.9, resume=True,
               progress=False)
