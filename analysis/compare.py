@@ -101,6 +101,14 @@ def check_names(controllers, conditions):
                              f"accepted: {', '.join(CONTROLLERS)}")
     for name in conditions:
         for part in name.split("+"):
+            if re.fullmatch(r"digital-0*(\.0*)?khz", part):
+                raise ValueError(f"--conditions: {part!r}: the rate of "
+                                 f"digital-<f>khz must be > 0")
+            if re.fullmatch(r"(heavy|light)-\d+(\.\d+)?", part) and \
+                    _condition_part(part) is None:
+                raise ValueError(f"--conditions: {part!r}: the model error "
+                                 f"n of heavy-<n> and light-<n> must be "
+                                 f"below 100 (%)")
             if _condition_part(part) is None:
                 raise ValueError(
                     f"--conditions: unknown condition {part!r}; accepted: "

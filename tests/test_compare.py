@@ -185,6 +185,12 @@ def test_conditions_set_what_they_name():
     assert both.realism.torque_limit.all()
     with pytest.raises(ValueError, match="unknown condition 'windy'"):
         apply_condition(base, "ideal+windy")
+    with pytest.raises(ValueError, match="'light-100': the model error n "
+                                         "of heavy-<n> and light-<n> must "
+                                         "be below 100"):
+        apply_condition(base, "light-100")
+    with pytest.raises(ValueError, match="'digital-0khz': the rate"):
+        apply_condition(base, "digital-0khz")
 
 
 def test_damped_condition_gives_five_percent_of_critical():
