@@ -499,6 +499,20 @@ def test_batch_equals_runs_one_by_one(pid_wall):
     assert np.abs(batch.outputs[1] - batch.outputs[0]).max() > 1e-3
 
 
+def test_state_bound_stops_a_divergence_downwards():
+    # With no oscillator stiffness and the loop gain negative, x'' = 5 x:
+    # from x = (-1, 0), x' = -sqrt(5) sinh(sqrt(5) t) is the first state
+    # past -1e3, at asinh(1e3 / sqrt(5)) / sqrt(5) = 3.04 s.
+    compiled = compile_diagram(linear_diagram())
+    result = compiled.simulate(5.0, dt=1e-3, x0=[-1.0, 0.0], inputs=[0.0],
+                               params={"osc_frequency": 0.0, "gain_k": -10.0},
+                               state_bound=1e3)
+    assert result.status == ["stopped"]
+    assert "state osc_x[1] = -1" in result.reasons[0]
+    crossing = np.arcsinh(1e3 / np.sqrt(5.0)) / np.sqrt(5.0)
+    assert crossing <= result.stop_time[0] < crossing + 2e-3
+
+
 def test_diverging_member_is_stopped_while_the_others_finish(pid_wall):
     _, compiled, x0 = pid_wall
     members = [{}, {"pid_kd": 4e4}, {"pid_kp": 2500.0}]

@@ -124,3 +124,40 @@ def test_group_signals_orders_vector_columns():
     grouped = group_signals(labels, values)
     assert grouped["F"].tolist() == [1.0]
     assert grouped["q"].tolist() == [[10.0, 20.0, 30.0]]
+
+
+def test_observer_error_counts_from_0_1_s():
+    # design.md 11: max |q_hat - q| after 0.1 s. A 0.05 rad start error
+    # that ends at 0.1 s, then a 1e-4 rad ripple.
+    t = synthetic().time
+    error = np.where(t < 0.1, 0.05, 1e-4 * np.sin(2 * np.pi * 7 * t))
+    metrics = compute_metrics(
+        synthetic(q_hat=np.column_stack([error] * 3)), 1.0, 2.0)
+    np.testing.assert_allclose(metrics["observer_error_max_rad"], 1e-4,
+                               rtol=1e-6)
+
+
+def test_motor_error_is_theta_against_theta_d():
+    # theta_d = q_d + 0.01 (the springs' deflection) and theta - theta_d a
+    # 1 mrad sine: RMS 1e-3 / sqrt(2) over the whole periods of [1, 6] s;
+    # theta - q_d would give about 0.01.
+    t = synthetic().time
+    theta_d = np.full((t.size, 3), 0.01)
+    theta = theta_d + 1e-3 * np.sin(2 * np.pi * 5 * t)[:, None]
+    metrics = compute_metrics(synthetic(theta=theta, theta_d=theta_d), 1.0,
+                              None)
+    np.testing.assert_allclose(metrics["motor_error_rms_rad"],
+                               1e-3 / math.sqrt(2), rtol=1e-3)
+
+
+def test_chattering_index_samples_the_torque_at_1_khz():
+    # A 1 kHz sine sampled at 1 kHz is constant: it adds no variation, so
+    # joint 1 keeps the 50 Hz square wave's 200 N m/s and joint 2, which
+    # carries the sine alone, has none (design.md 11's 1 kHz resampling).
+    t = synthetic().time
+    square = np.sign(np.sin(2 * np.pi * 50 * t + 0.1))
+    fast = 0.5 * np.sin(2 * np.pi * 1000 * t + 0.3)
+    tau = np.column_stack([square + fast, fast, np.zeros_like(t)])
+    metrics = compute_metrics(synthetic(tau=tau), 1.0, 2.0)
+    assert metrics["chattering_index"][0] == pytest.approx(200.0, rel=0.01)
+    assert metrics["chattering_index"][1] == pytest.approx(0.0, abs=1e-6)

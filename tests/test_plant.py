@@ -65,9 +65,10 @@ def test_signal_names_follow_the_diagram():
 
 # -- Equations of motion against the reference -------------------------------
 
-@pytest.mark.parametrize("t", [0.0, 2.5])
+@pytest.mark.parametrize("t", [0.0, 2.0, 2.5])
 def test_update_matches_reference_equations(rng, t):
-    # Damping and friction on, payload (2 kg at 2 s) off at t = 0, on later.
+    # Damping and friction on, payload (2 kg at 2 s) off at t = 0, on from
+    # t = 2 s itself (a fixed step lands on it exactly).
     params = PlantParams(joint_damping=(3.0, 2.0, 1.0),
                          viscous_friction=(0.5, 0.4, 0.3),
                          coulomb_friction=(1.0, 2.0, 0.5))

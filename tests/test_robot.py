@@ -126,6 +126,19 @@ def test_wrist_force_adds_jacobian_transpose_torque(q, dq, ddq, force,
                                wrist_force=force), ddq, rtol=1e-8, atol=1e-8)
 
 
+def test_a_scaled_model_scales_every_torque(rng):
+    # Newton-Euler torques are linear in the inertial parameters (m, m c,
+    # I): scaling them all by 1.2 scales M ddq + C dq + G by 1.2, which a
+    # model that left the inertias out would miss (ddq must not vanish).
+    arm = ReferenceArm(PUMA560)
+    heavy = PUMA560.scaled(1.2)
+    for _ in range(20):
+        q, dq, ddq = rng.uniform(-3, 3, (3, 3))
+        np.testing.assert_allclose(
+            robot.inverse_dynamics(q, dq, ddq, robot=heavy),
+            1.2 * arm.rnea(q, dq, ddq), rtol=1e-10, atol=1e-10)
+
+
 def test_wrist_force_broadcasts_over_batch(rng):
     q = rng.uniform(-math.pi, math.pi, (4, 2, 3))
     force = rng.normal(0.0, 100.0, (2, 3))
