@@ -99,11 +99,17 @@ class SweepStore:
     ------
     FlexforceError
         When the folder holds a sweep of another scenario or space, or the
-        same sweep without `resume`, or another process is writing it.
+        same sweep without `resume`, or another process is writing it; for
+        `resume` and `overwrite` together.
     """
 
     def __init__(self, directory, scenario, space, resume=False,
                  overwrite=False):
+        if resume and overwrite:
+            raise FlexforceError("--resume and --overwrite (resume=, "
+                                 "overwrite=): choose one; the first "
+                                 "continues the sweep in the folder, the "
+                                 "second replaces it")
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.path = self.directory / DATABASE

@@ -160,6 +160,12 @@ def realism_blocks(blocks, scenario):
     -------
     list of KernelSystem
         The blocks to add to the diagram.
+
+    Raises
+    ------
+    ValueError
+        If the controller's sample period is not a whole number of the
+        engine's steps ``solver.dt``.
     """
     realism = scenario.realism
     extra = []
@@ -182,8 +188,15 @@ def realism_blocks(blocks, scenario):
         _rename(blocks["controller"], "outputs", "tau", "tau_cmd")
         extra.append(torque_limiter(torque_limit=realism.torque_limit))
     if realism.digital:
+        period = 1.0 / realism.controller_rate
+        steps = period / scenario.solver.dt
+        if abs(steps - round(steps)) > 1e-6 * steps or round(steps) < 1:
+            raise ValueError(
+                f"realism.controller_rate: {realism.controller_rate:g} Hz "
+                f"holds the controller for {period:.6g} s, which is not a "
+                f"whole number of steps solver.dt = {scenario.solver.dt:g} s")
         for name in ("controller", "sign"):
-            blocks[name].sample_period = 1.0 / realism.controller_rate
+            blocks[name].sample_period = period
     return extra
 
 

@@ -166,6 +166,15 @@ def test_a_controller_rate_off_the_default_step_is_held(monkeypatch):
     # period, where the 10 kHz log would show one per sample unheld.
     changes = np.count_nonzero(np.diff(result.signals["tau"][:, 0]))
     assert 0 < changes <= 0.003 * 3000
+    # The same rate at the default step cannot be held: said when the
+    # diagram is built, before anything compiles.
+    coarse = scenario.replace(solver=base.solver)
+    with pytest.raises(ValueError, match=r"realism.controller_rate: 3000 Hz "
+                                         r"holds the controller for "
+                                         r"0.000333333 s, which is not a "
+                                         r"whole number of steps solver.dt "
+                                         r"= 0.0001 s"):
+        hybrid_force_position(coarse)
 
 
 def test_conditions_set_what_they_name():

@@ -452,6 +452,8 @@ def test_a_folder_of_another_sweep_is_refused_unless_overwritten(tmp_path):
                                          "points of this sweep"):
         synthetic_sweep(tmp_path)
     assert len(synthetic_sweep(tmp_path, resume=True)) == 24
+    with pytest.raises(ValueError, match="--resume and --overwrite"):
+        synthetic_sweep(tmp_path, resume=True, overwrite=True)
     with pytest.raises(ValueError, match="another space"):
         sweep(default_scenario(), ["stc_beta=10:200:5"], tmp_path,
               runner=synthetic_runner, horizon=SYNTHETIC_HORIZON,
