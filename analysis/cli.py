@@ -120,7 +120,8 @@ def _parser():
 
     scenario = commands.add_parser("scenario", help="scenario files")
     scenario_commands = scenario.add_subparsers(dest="scenario_command",
-                                                metavar="ACTION")
+                                                metavar="ACTION",
+                                                required=True)
     show = scenario_commands.add_parser(
         "show", help="print a scenario (default: the paper's) as TOML")
     show.add_argument("scenario", nargs="?", help="scenario TOML file")
