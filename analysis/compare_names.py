@@ -38,9 +38,9 @@ CONDITIONS = {
     "damped": "physical joint damping of 5 % of critical at the start pose",
     "realistic": " + ".join(REALISTIC),
 }
-"""Condition names of :func:`.compare.apply_condition`. ``digital-<f>khz``,
-``heavy-<n>`` and ``light-<n>`` accept any number, and names joined by
-``+`` combine (``digital-1khz+noisy``)."""
+"""Condition names of :func:`.compare.apply_condition`. ``digital-<f>khz``
+accepts any rate > 0, ``heavy-<n>`` and ``light-<n>`` any n below 100 (%),
+and names joined by ``+`` combine (``digital-1khz+noisy``)."""
 
 DEFAULT_CONTROLLERS = tuple(CONTROLLERS)
 """Controllers that ``flexforce compare`` runs by default: all of them."""

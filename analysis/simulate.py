@@ -189,7 +189,8 @@ def _simulate_python_control(diagram, scenario, horizon, params, x0,
         seen["count"] += 1
         bad = ~(np.abs(x) <= DIVERGENCE_BOUND)
         if bad.any():
-            raise _Diverged(t, int(np.argmax(bad)), float(x[np.argmax(bad)]))
+            first = int(np.argmax(bad))
+            raise _Diverged(t, first, float(x[first]))
         if t >= seen["next"]:
             seen["t"].append(t)
             seen["x"].append(np.array(x))

@@ -231,8 +231,8 @@ class SweepStore:
         ----------
         rows : list of dict
             ``point``, ``values`` (name to value), ``metrics`` (as
-            :func:`.metrics.compute_metrics` returns them, or None), ``status``,
-            ``reason``.
+            :func:`.metrics.compute_metrics` returns them, or None),
+            ``status``, ``reason``.
         """
         columns = (["point"] + self.names + ["params"] + metric_columns()
                    + ["status", "reason", "scenario_hash", "space_hash"])

@@ -144,7 +144,7 @@ def sliding_mode_output(t, x, u, p):
     u : ndarray, shape (21,)
         ``theta, dtheta, theta_d, dtheta_d, ddtheta_d, q_hat, sgn``.
     p : ndarray
-        :meth:`SlidingModeParams.pack <flexforce.blocks.params.BlockParams.pack>`.
+        ``SlidingModeParams.pack()``.
     """
     y = np.empty(6)
     for i in range(3):
@@ -257,7 +257,7 @@ def motor_pd_output(t, x, u, p):
     u : ndarray, shape (24,)
         The inputs of :func:`sliding_mode_output`, then ``q_d``.
     p : ndarray
-        :meth:`MotorPDParams.pack <flexforce.blocks.params.BlockParams.pack>`.
+        ``MotorPDParams.pack()``.
     """
     y = np.empty(6)
     for i in range(3):

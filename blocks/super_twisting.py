@@ -147,7 +147,7 @@ def super_twisting_update(t, x, u, p):
     u : ndarray, shape (21,)
         ``theta, dtheta, theta_d, dtheta_d, ddtheta_d, q_hat, sgn``.
     p : ndarray
-        :meth:`SuperTwistingParams.pack <flexforce.blocks.params.BlockParams.pack>`.
+        ``SuperTwistingParams.pack()``.
     """
     dx = np.empty(3)
     for i in range(3):

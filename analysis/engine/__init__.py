@@ -68,11 +68,11 @@ kernels meanwhile, each process those that call the same functions, then,
 while the fused loop compiles, the functions the caller runs next, such as
 a task's initial state (:mod:`.parallel`); ``flexforce run`` starts them
 before its own imports, to compile what building the diagram needs
-(:mod:`.helpers`). The ``flexforce`` command compiles at LLVM level 1 (``NUMBA_OPT=1`` unless
-set), which on the paper's diagram shortened a first, uncached
-compilation by about a tenth (31.5 s to 28.3 s) and left the run's speed
-the same within 3 %; from Python, numba's default level 3 applies unless
-NUMBA_OPT is set.
+(:mod:`.helpers`). The ``flexforce`` command compiles at LLVM level 1
+(``NUMBA_OPT=1`` unless set), which on the paper's diagram shortened a
+first, uncached compilation by about a tenth (31.5 s to 28.3 s) and left
+the run's speed the same within 3 %; from Python, numba's default level 3
+applies unless NUMBA_OPT is set.
 
 The subpackage follows those steps: :mod:`.graph` reads the diagram
 (blocks, evaluation order, checks), :mod:`.codegen` writes and caches the

@@ -205,15 +205,15 @@ def generate_source(system, blocks, groups, digests):
 
     The evaluation calls each block's kernels in the order of `groups`.
     A block without feedthrough gets a zero input vector (its output must
-    not depend on it, which :func:`.graph.check_block` verifies). A feedthrough
-    block first gathers its inputs from the outputs computed before it. A
-    cycle group sweeps over its blocks, evaluating a block again only when
-    its gathered inputs differ, bit for bit, from the ones its outputs came
-    from, until a sweep evaluates nothing: its outputs are then consistent
-    (for the controller and the switching block: controller, sign,
-    controller). A group that still changes after as many sweeps as it has
-    outputs is a genuine algebraic loop; it stops the member with that
-    reason.
+    not depend on it, which :func:`.graph.check_block` verifies). A
+    feedthrough block first gathers its inputs from the outputs computed
+    before it. A cycle group sweeps over its blocks, evaluating a block
+    again only when its gathered inputs differ, bit for bit, from the ones
+    its outputs came from, until a sweep evaluates nothing: its outputs are
+    then consistent (for the controller and the switching block:
+    controller, sign, controller). A group that still changes after as
+    many sweeps as it has outputs is a genuine algebraic loop; it stops the
+    member with that reason.
     """
     n_outputs = system.connect_map.shape[1]
     imports, lines = [], []

@@ -9,8 +9,11 @@ import numpy as np
 
 @dataclasses.dataclass
 class StabilityReport:
-    """Linear stability of RK4 about one state; see
-    :meth:`~flexforce.analysis.engine.compiled.CompiledDiagram.rk4_stability`.
+    """Linear stability of RK4 about one state.
+
+    What
+    :meth:`~flexforce.analysis.engine.compiled.CompiledDiagram.rk4_stability`
+    returns.
 
     Attributes
     ----------
