@@ -57,8 +57,11 @@ JOINTS = 3
 
 
 def metric_columns():
-    """Column names of the metrics, in
-    :data:`~flexforce.analysis.metrics.METRIC_KEYS` order."""
+    """Column names of the metrics.
+
+    In :data:`~flexforce.analysis.metrics.METRIC_KEYS` order, a per-joint
+    metric as three columns.
+    """
     columns = []
     for key in METRIC_KEYS:
         if key in JOINT_METRIC_KEYS:
@@ -181,7 +184,7 @@ class SweepStore:
     def _check(self, meta, resume):
         differences = []
         if meta.get("scenario_hash") != self.scenario_hash:
-            stored = float(meta.get("horizon_s", "nan"))
+            stored = float(meta.get("horizon_s", self.horizon))
             horizon = (f", horizon {stored:g} s where this one has "
                        f"{self.horizon:g} s" if stored != self.horizon
                        else "")
