@@ -247,7 +247,13 @@ class _Parser:
                           f"max({name}), min({name}), mean({name}) or "
                           f"{name}[0]", token)
             close = difflib.get_close_matches(name, list(self.columns), 3)
-            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            if close:
+                hint = f"; did you mean {', '.join(close)}?"
+            else:
+                numeric = sorted({re.sub(r"\[\d+\]$", "", column)
+                                  for column, kind in self.columns.items()
+                                  if kind is not None})
+                hint = f"; numeric columns: {', '.join(numeric)}"
             self.fail(f"unknown column {name!r}{hint}", token)
         if self.columns[name] is None:
             self.fail(f"{name} is not numeric", token)

@@ -526,7 +526,8 @@ def test_expressions_evaluate_like_numpy_and_refuse_anything_else():
             ("__import__('os').system('true')", "unexpected"),
             ("a.real < 1", "unexpected '.'"),
             ("b < 1", "one value per joint"),
-            ("c < 1", "unknown column 'c'"),
+            ("c < 1", r"unknown column 'c'; numeric columns: a, b \(at"),
+            ("aa < 1", "unknown column 'aa'; did you mean a"),
             ("exec(a)", "unknown function 'exec'"),
             ("a and b[0] < 1", "joins conditions"),
             ("a <", "at the end")]:
