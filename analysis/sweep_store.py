@@ -288,13 +288,23 @@ def _finite(value):
     return int(number) if isinstance(value, int) else number
 
 
-def _connect(path):
+def _connect(path, reading=False):
     try:
         connection = sqlite3.connect(path, isolation_level=None, timeout=30)
         connection.execute("PRAGMA journal_mode=WAL")
         # FULL: a committed chunk also survives a power cut, not only a
         # killed process; one fsync per chunk costs nothing beside a run.
         connection.execute("PRAGMA synchronous=FULL")
+    except sqlite3.OperationalError as error:
+        if not (reading and "readonly" in str(error)):
+            raise FlexforceError(f"{path}: cannot open the sweep database "
+                                 f"({error})") from None
+        # A folder this user cannot write, so no writer is at work in it
+        # either: read the file as it stands (SQLite's WAL mode would
+        # otherwise need to create its shared-memory file beside it).
+        connection = sqlite3.connect(
+            f"{Path(path).resolve().as_uri()}?immutable=1", uri=True,
+            isolation_level=None)
     except sqlite3.DatabaseError as error:
         raise FlexforceError(f"{path}: not a sweep database "
                              f"({error})") from None
@@ -347,7 +357,7 @@ def _open_existing(directory):
     if not path.exists():
         raise FlexforceError(f"{path}: no sweep there (run flexforce sweep "
                              f"--out {directory} first)")
-    connection = _connect(path)
+    connection = _connect(path, reading=True)
     if _meta(connection) is None:
         connection.close()
         raise FlexforceError(f"{path}: an empty sweep database")

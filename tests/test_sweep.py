@@ -11,6 +11,8 @@ import collections
 import csv
 import dataclasses
 import functools
+import os
+import shutil
 import signal
 import sqlite3
 import subprocess
@@ -445,6 +447,40 @@ def test_dask_gives_the_rows_of_a_local_run(tmp_path):
 
 
 # -- storage ---------------------------------------------------------------
+
+def _without_root_overrides(command):
+    """`command` run so that file permissions bind, or None if they cannot
+    be made to (root without setpriv, or a setpriv this machine forbids)."""
+    if os.geteuid() != 0:
+        return command
+    drop = ["setpriv", "--bounding-set=-dac_override,-dac_read_search",
+            "--inh-caps=-dac_override,-dac_read_search"]
+    if shutil.which("setpriv") is None or subprocess.run(
+            drop + ["true"], capture_output=True).returncode != 0:
+        return None
+    return drop + command
+
+
+def test_a_read_only_sweep_folder_can_be_read(tmp_path):
+    folder = tmp_path / "sweep"
+    synthetic_sweep(folder)
+    script = ("import sys\n"
+              "from flexforce.analysis.sweep_store import read_points\n"
+              "columns, meta = read_points(sys.argv[1])\n"
+              "print(len(columns['point']))\n")
+    command = _without_root_overrides([sys.executable, "-c", script,
+                                       str(folder)])
+    if command is None:
+        pytest.skip("file permissions do not bind for this user here")
+    for path in (folder / "sweep.sqlite", folder / "sweep.lock", folder):
+        path.chmod(0o555 if path.is_dir() else 0o444)
+    try:
+        done = subprocess.run(command, capture_output=True, text=True)
+    finally:
+        folder.chmod(0o755)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "24"
+
 
 def test_a_folder_of_another_sweep_is_refused_unless_overwritten(tmp_path):
     synthetic_sweep(tmp_path)
