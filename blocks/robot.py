@@ -110,8 +110,11 @@ class RobotModel:
             as_vector(f"robot.{field}", getattr(self, field), 6)
         as_vector("robot.mass", self.mass, 6, nonnegative=True)
         for field in ("com", "inertia"):
-            values = np.asarray(getattr(self, field), dtype=float)
             width = 3 if field == "com" else 6
+            try:
+                values = np.asarray(getattr(self, field), dtype=float)
+            except (TypeError, ValueError):
+                values = np.empty(0)   # ragged or not numbers
             if values.shape != (6, width) or not np.all(np.isfinite(values)):
                 raise ValueError(
                     f"robot.{field}: must be 6 rows of {width} finite "

@@ -98,8 +98,18 @@ def _kind(value):
 
 
 def _with_path(message, default, path):
-    """Turn ``stc_alpha: must ...`` into ``controller.stc.alpha: must ...``."""
+    """Turn ``stc_alpha: must ...`` into ``controller.stc.alpha: must ...``.
+
+    A message that names its key already (``robot.com: ...``) is kept,
+    and one that names a class's field (``FuzzyRules.output_universe:
+    ...``, from a table nested in `path`) gets `path` in the class's place.
+    """
     head, sep, rest = message.partition(": ")
+    if head == path or head.startswith((path + ".", path + "[")):
+        return message
+    owner, dot, field = head.partition(".")
+    if sep and dot and owner[:1].isupper() and owner.isidentifier():
+        return f"{path}.{field}: {rest}"
     if sep:
         prefix = getattr(default, "prefix", "")
         for f in dataclasses.fields(default):

@@ -61,6 +61,11 @@ mass_error = 0.1
     ("[solver]\nengine = \"fast\"\n", "solver.engine: must be one of"),
     ("[task.circle]\nradius = 0\n", "task.circle.radius: must be > 0"),
     ("controller = 3\n", "controller: must be a table ([controller]), got 3"),
+    ("[robot]\ncom = [[1, 2], [3]]\n",
+     "robot.com: must be 6 rows of 3 finite numbers, got [[1, 2], [3]]"),
+    ("[controller.sign.fuzzy_rules]\noutput_universe = [1, 0, 5]\n",
+     "controller.sign.fuzzy_rules.output_universe: must be (low, high, "
+     "count)"),
 ])
 def test_bad_values_name_the_key_path(text, message):
     with pytest.raises(ScenarioError) as caught:
