@@ -513,6 +513,16 @@ def test_state_bound_stops_a_divergence_downwards():
     assert crossing <= result.stop_time[0] < crossing + 2e-3
 
 
+def test_logs_beyond_their_budget_are_refused_before_running():
+    # 1001 rows of 3 outputs and 2 states, 8 bytes each: 40040 bytes.
+    compiled = compile_diagram(linear_diagram())
+    with pytest.raises(ValueError, match=r"the logs would take 0.0 GiB "
+                                         r"\(more than max_log_bytes"):
+        compiled.simulate(1.0, dt=1e-3, inputs=[0.0], max_log_bytes=40000)
+    assert compiled.simulate(1.0, dt=1e-3, inputs=[0.0],
+                             max_log_bytes=40040).finished.all()
+
+
 def test_diverging_member_is_stopped_while_the_others_finish(pid_wall):
     _, compiled, x0 = pid_wall
     members = [{}, {"pid_kd": 4e4}, {"pid_kp": 2500.0}]

@@ -516,9 +516,11 @@ class CompiledDiagram:
         size = count * n_log * (len(out_rows) + len(state_rows)) * 8
         if size > max_log_bytes:
             raise ValueError(
-                f"the logs would take {size / 2 ** 30:.1f} GiB (> "
-                f"max_log_bytes); raise log_every or log fewer signals with "
-                f"log_outputs= and log_states=")
+                f"the logs would take {size / 2 ** 30:.1f} GiB (more than "
+                f"max_log_bytes, {max_log_bytes / 2 ** 30:.3g} GiB): log less "
+                f"often (log_every=, or a scenario's solver.log_rate), fewer "
+                f"signals (log_outputs=, log_states=), or over a shorter "
+                f"horizon")
         bound_rows, bound_values = [], []
         for name, bound in (output_bounds or {}).items():
             rows = self._select(self.output_labels, [name], "output_bounds")
