@@ -94,21 +94,13 @@ _TABLE = (
 
 
 def check_names(controllers, conditions):
-    """Raise ValueError naming an unknown controller or condition."""
+    """Raise ValueError naming an unknown or out-of-range name."""
     for name in controllers:
         if name not in CONTROLLERS:
             raise ValueError(f"--controllers: unknown controller {name!r}; "
                              f"accepted: {', '.join(CONTROLLERS)}")
     for name in conditions:
         for part in name.split("+"):
-            if re.fullmatch(r"digital-0*(\.0*)?khz", part):
-                raise ValueError(f"--conditions: {part!r}: the rate of "
-                                 f"digital-<f>khz must be > 0")
-            if re.fullmatch(r"(heavy|light)-\d+(\.\d+)?", part) and \
-                    _condition_part(part) is None:
-                raise ValueError(f"--conditions: {part!r}: the model error "
-                                 f"n of heavy-<n> and light-<n> must be "
-                                 f"below 100 (%)")
             if _condition_part(part) is None:
                 raise ValueError(
                     f"--conditions: unknown condition {part!r}; accepted: "
@@ -207,7 +199,13 @@ def _digital(scenario, rate):
 
 
 def _condition_part(name):
-    """The transformation of one condition name, or None if unknown."""
+    """The transformation of one condition name, or None if unknown.
+
+    Raises
+    ------
+    ValueError
+        For a known pattern with a number out of its range.
+    """
     fixed = {
         "ideal": lambda s: s,
         "quantised": lambda s: _with(s, "realism", encoder_counts=2 ** 16),
@@ -228,11 +226,18 @@ def _condition_part(name):
             return scenario
         return combined
     match = re.fullmatch(r"digital-(\d+(?:\.\d+)?)khz", name)
-    if match and float(match[1]) > 0:
+    if match:
+        if not float(match[1]) > 0:
+            raise ValueError(f"--conditions: {name!r}: the rate of "
+                             f"digital-<f>khz must be > 0")
         rate = 1000.0 * float(match[1])
         return lambda s: _digital(s, rate)
     match = re.fullmatch(r"(heavy|light)-(\d+(?:\.\d+)?)", name)
-    if match and float(match[2]) < 100:
+    if match:
+        if not float(match[2]) < 100:
+            raise ValueError(f"--conditions: {name!r}: the model error n of "
+                             f"heavy-<n> and light-<n> must be below 100 "
+                             f"(%)")
         error = float(match[2]) / 100 * (1 if match[1] == "heavy" else -1)
         return lambda s: _with(s, "model", mass_error=error)
     return None
