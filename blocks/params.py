@@ -6,17 +6,20 @@ kernels, in turn, take one float vector per block. :class:`BlockParams` links
 the two: a frozen dataclass whose fields are validated once, that exports
 its prefixed keys, rebuilds itself from an updated flat dict, and packs
 itself into the vector layout that its kernels index with constant offsets.
-:func:`signals` names the elements of a vector signal.
+:func:`signals` names the elements of a vector signal, and
+:func:`whole_steps` checks that a time span fits a fixed step.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import ClassVar
 
 import numpy as np
 
-__all__ = ["BlockParams", "as_vector", "check_choice", "Layout", "signals"]
+__all__ = ["BlockParams", "as_vector", "check_choice", "Layout", "signals",
+           "whole_steps"]
 
 
 class Layout:
@@ -175,3 +178,25 @@ class BlockParams:
 def signals(name, n=3):
     """Return the names ``name[0]`` ... ``name[n-1]`` of a vector signal."""
     return [f"{name}[{i}]" for i in range(n)]
+
+
+def whole_steps(span, step):
+    """How many steps of `step` make `span`, if a whole number of them do.
+
+    Parameters
+    ----------
+    span, step : float
+        A horizon or a sample period, and the integration step, s.
+
+    Returns
+    -------
+    int or None
+        ``round(span / step)`` when it is within a millionth of the ratio
+        (of 1, for a ratio below 1); None otherwise, and for a ratio that
+        is not finite.
+    """
+    ratio = span / step
+    if not math.isfinite(ratio):
+        return None
+    count = round(ratio)
+    return count if abs(ratio - count) <= 1e-6 * max(ratio, 1.0) else None

@@ -30,6 +30,7 @@ from flexforce.blocks.fuzzy import switching
 from flexforce.blocks.idm import idm
 from flexforce.blocks.ikm import ikm
 from flexforce.blocks.observer import high_gain_observer
+from flexforce.blocks.params import whole_steps
 from flexforce.blocks.plant import flexible_joint_plant
 from flexforce.blocks.reference import circle, circle_points
 from flexforce.blocks.sensors import (encoder, encoder_resolution,
@@ -189,8 +190,7 @@ def realism_blocks(blocks, scenario):
         extra.append(torque_limiter(torque_limit=realism.torque_limit))
     if realism.digital:
         period = 1.0 / realism.controller_rate
-        steps = period / scenario.solver.dt
-        if abs(steps - round(steps)) > 1e-6 * steps or round(steps) < 1:
+        if not whole_steps(period, scenario.solver.dt):
             raise ValueError(
                 f"realism.controller_rate: {realism.controller_rate:g} Hz "
                 f"holds the controller for {period:.6g} s, which is not a "

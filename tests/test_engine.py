@@ -30,7 +30,8 @@ from numba import njit
 from flexforce.analysis.engine import compile_diagram
 from flexforce.blocks.sensors import gaussian_noise
 from flexforce.blocks.environment import wall
-from flexforce.blocks.params import BlockParams, Layout, as_vector, signals
+from flexforce.blocks.params import (BlockParams, Layout, as_vector, signals,
+                                     whole_steps)
 from flexforce.blocks.plant import (JOINT_STIFFNESS, flexible_joint_plant,
                                     static_motor_angles)
 from flexforce.blocks.reference import circle
@@ -511,6 +512,16 @@ def test_state_bound_stops_a_divergence_downwards():
     assert "state osc_x[1] = -1" in result.reasons[0]
     crossing = np.arcsinh(1e3 / np.sqrt(5.0)) / np.sqrt(5.0)
     assert crossing <= result.stop_time[0] < crossing + 2e-3
+
+
+def test_whole_steps_allows_a_millionth_of_slack():
+    assert whole_steps(0.003, 1.0 / 30000) == 90
+    assert whole_steps(1e-4 * (90 + 5e-5), 1e-4) == 90
+    assert whole_steps(1e-4 * (90 + 1e-3), 1e-4) is None
+    assert whole_steps(0.01234, 1e-4) is None
+    assert whole_steps(0.0, 1e-4) == 0
+    assert whole_steps(float("inf"), 1e-4) is None
+    assert whole_steps(float("nan"), 1e-4) is None
 
 
 def test_logs_beyond_their_budget_are_refused_before_running():

@@ -12,6 +12,8 @@ import time
 import numba
 import numpy as np
 
+from flexforce.blocks.params import whole_steps
+
 from .codegen import (REPORT_SIZE, cache_directory, generate_source,
                       import_module_file, load_module)
 from .graph import (blocks_of, check_block, csr, evaluation_order,
@@ -160,8 +162,7 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None,
 
 def _check_horizon(horizon, dt):
     """A task's horizon must be a whole number of the engine's steps."""
-    steps = horizon / dt
-    if not abs(steps - round(steps)) <= 1e-6 * max(steps, 1.0):
+    if whole_steps(horizon, dt) is None:
         raise ValueError(f"horizon: {horizon:g} s is not a whole number of "
                          f"steps solver.dt = {dt:g} s (set task.horizon or "
                          f"--horizon to a multiple of it)")
@@ -405,12 +406,12 @@ class CompiledDiagram:
         for name, value in chosen.items():
             if not value:
                 continue
-            ratio = float(value) / dt
-            if not value > 0 or abs(ratio - round(ratio)) > 1e-6 * ratio:
+            steps = whole_steps(float(value), dt) if value > 0 else None
+            if not steps:
                 raise ValueError(
                     f"sample_periods[{name!r}]: the period {value!r} s must "
                     f"be a positive whole multiple of dt = {dt!r} s")
-            every[names.index(name)] = round(ratio)
+            every[names.index(name)] = steps
             period[names.index(name)] = float(value)
         return every, period
 
@@ -496,11 +497,10 @@ class CompiledDiagram:
         dt = float(dt)
         if not dt > 0:
             raise ValueError(f"dt: must be > 0, got {dt!r}")
-        steps = float(duration) / dt
-        if duration < 0 or abs(steps - round(steps)) > 1e-6 * max(steps, 1):
+        nsteps = whole_steps(float(duration), dt)
+        if duration < 0 or nsteps is None:
             raise ValueError(f"duration: {duration!r} s must be a "
                              f"non-negative whole number of steps dt = {dt!r}")
-        nsteps = int(round(steps))
         log_every = int(log_every)
         if log_every < 1:
             raise ValueError(f"log_every: must be >= 1, got {log_every!r}")
