@@ -476,3 +476,72 @@ def test_compiled_engine_runs_agree_with_python_control(scenario, point):
             for engine in ("python-control", "compiled")]
     np.testing.assert_allclose(runs[0][0], runs[1][0])
     np.testing.assert_allclose(runs[0][1], runs[1][1], atol=1e-3)
+
+
+@pytest.mark.parametrize("sign, expected", [
+    ({"stc_sign": "fuzzy", "fuzzy_phi_s": [3e-3, 7e-3, 5e-3],
+      "stc_phi": 1e-3}, 7e-3),
+    ({"stc_sign": "sat", "stc_phi": [4e-3, 2e-3, 1e-3],
+      "fuzzy_phi_s": 9e-3}, 4e-3)])
+def test_describing_treatment_defaults_to_the_signs_own_layer(
+        tmp_path, monkeypatch, sign, expected):
+    """Without --amplitude, A is the widest boundary layer of the sign
+    the controller uses, not that of the other sign."""
+    from flexforce.analysis import cli_linearize
+    lines = "\n".join(f"{key} = {value!r}".replace("'", '"')
+                      for key, value in sign.items())
+    path = tmp_path / "layer.toml"
+    path.write_text(f"[controller.sign]\n{lines}\n")
+    seen = {}
+
+    def fake_analysis(scenario, out, treatment=None, **options):
+        seen["treatment"] = treatment
+        raise SystemExit(0)
+
+    monkeypatch.setattr(cli_linearize, "linear_analysis", fake_analysis)
+    args = _parser().parse_args(["linearize", str(path), "--treatment",
+                                 "describing", "--no-validate"])
+    with pytest.raises(SystemExit):
+        args.handler(args)
+    assert seen["treatment"].kind == "describing"
+    assert seen["treatment"].amplitude == expected
+    args = _parser().parse_args(["linearize", str(path), "--treatment",
+                                 "describing", "--amplitude", "0.05"])
+    with pytest.raises(SystemExit):
+        args.handler(args)
+    assert seen["treatment"].amplitude == 0.05
+
+
+def _map_title(tmp_path, monkeypatch, validation):
+    from flexforce.analysis import linear_plots
+    titles = []
+
+    def keep_title(fig, path):
+        titles.append(fig.axes[0].get_title())
+        linear_plots._pyplot().close(fig)
+        return path
+
+    monkeypatch.setattr(linear_plots, "_save", keep_title)
+    grid = np.array([[-1.0, 2.0], [-3.0, -0.5]])
+    stability = StabilityMap("stc_lambda", "stc_alpha", np.array([1.0, 2.0]),
+                             np.array([10.0, 20.0]), grid, grid, grid,
+                             "layer")
+    linear_plots.plot_stability_map(stability, tmp_path / "map.png",
+                                    validation=validation)
+    return titles[0]
+
+
+def test_map_title_explains_markers_only_when_it_draws_them(tmp_path,
+                                                            monkeypatch):
+    from flexforce.analysis.linear_validation import ValidationPoint
+    legend = "simulated: o stable, x unstable"
+    assert legend not in _map_title(tmp_path, monkeypatch, ())
+    off_map = ValidationPoint({"force_kp": 1.0, "force_ki": 1.0}, "Kp/Ki",
+                              True, -1.0, -1.0, simulated_stable=True)
+    assert legend not in _map_title(tmp_path, monkeypatch, [off_map])
+    on_map = ValidationPoint({"stc_lambda": 1.0, "stc_alpha": 20.0},
+                             "corner", True, -1.0, -1.0,
+                             group="lambda_alpha", simulated_stable=False)
+    title = _map_title(tmp_path, monkeypatch, [off_map, on_map])
+    assert legend in title
+    assert "hatched: unstable" in title
