@@ -23,6 +23,7 @@ signal names; the builder checks that every input has exactly one source.
 from __future__ import annotations
 
 import control as ct
+import numpy as np
 
 from flexforce.blocks.environment import wall
 from flexforce.blocks.force_pi import force_pi
@@ -148,7 +149,8 @@ def realism_blocks(blocks, scenario):
     ``F_true``, ``f_true`` and ``tau_cmd`` keep the true values. For a
     digital controller the ``controller`` and ``sign`` blocks get the
     attribute ``sample_period`` (T_s, s), by which the compiled engine
-    samples them with a zero-order hold.
+    samples them with a zero-order hold; the sign's S' filter then steps
+    as ``xi <- xi + (w_c T_s) (S - xi)``, stable for ``w_c T_s < 2``.
 
     Parameters
     ----------
@@ -166,7 +168,8 @@ def realism_blocks(blocks, scenario):
     ------
     ValueError
         If the controller's sample period is not a whole number of the
-        engine's steps ``solver.dt``.
+        engine's steps ``solver.dt``, or the sampled S' filter would be
+        unstable (``fuzzy_derivative_bandwidth / controller_rate >= 2``).
     """
     realism = scenario.realism
     extra = []
@@ -195,9 +198,29 @@ def realism_blocks(blocks, scenario):
                 f"realism.controller_rate: {realism.controller_rate:g} Hz "
                 f"holds the controller for {period:.6g} s, which is not a "
                 f"whole number of steps solver.dt = {scenario.solver.dt:g} s")
+        bandwidth = getattr(getattr(blocks["sign"], "block_params", None),
+                            "fuzzy_derivative_bandwidth", None)
+        if bandwidth is not None:
+            _check_sampled_filter(bandwidth, realism.controller_rate)
         for name in ("controller", "sign"):
             blocks[name].sample_period = period
     return extra
+
+
+def _check_sampled_filter(bandwidth, rate):
+    # Sampled, the filter xi' = w_c (S - xi) takes forward-Euler steps
+    # xi <- xi + (w_c / rate) (S - xi): its pole 1 - w_c / rate leaves the
+    # unit circle at w_c / rate = 2, and its state then grows without bound
+    # while S stays small. w_c = rate is the backward difference.
+    ratio = np.max(bandwidth) / rate
+    if ratio >= 2.0:
+        raise ValueError(
+            f"controller.sign.fuzzy_derivative_bandwidth: "
+            f"{np.max(bandwidth):g} rad/s is too wide for "
+            f"realism.controller_rate = {rate:g} Hz: the sampled S' filter "
+            f"is stable only for w_c / rate < 2 (got {ratio:.3g}); use "
+            f"w_c <= {rate:g} rad/s (w_c = rate is a backward difference) "
+            f"or a faster rate")
 
 
 def diagram_params(scenario, replace=None):
@@ -234,10 +257,11 @@ def hybrid_force_position(scenario=None, replace=None, add=(),
     replace : dict, optional
         Block name (``"controller"``, ``"observer"``, ``"sign"``, ...) to a
         NonlinearIOSystem with the same signal names that takes its place.
-        Its name is set to the replaced block's (and, with the scenario's
-        realism settings, its signals renamed: pass a new block per
-        diagram). Its own params keep their values: the scenario's values
-        of the same keys are left out of the diagram's params, so
+        A copy of it does, named as the replaced block (and, with the
+        scenario's realism settings, with signals renamed and a sample
+        period set), so the block passed in can serve several diagrams.
+        Its own params keep their values: the scenario's values of the
+        same keys are left out of the diagram's params, so
         ``super_twisting(alpha=300)`` runs with alpha = 300.
     add : iterable of NonlinearIOSystem, optional
         Extra blocks (e.g. a sensor model of your own; the scenario's
@@ -268,8 +292,7 @@ def hybrid_force_position(scenario=None, replace=None, add=(),
         if block_name not in blocks:
             raise WiringError(f"replace: no block named {block_name!r}; "
                               f"blocks are {', '.join(blocks)}")
-        block.name = block_name
-        blocks[block_name] = block
+        blocks[block_name] = block.copy(name=block_name)
     systems = (list(blocks.values()) + realism_blocks(blocks, scenario)
                + list(add))
     check_wiring(systems)

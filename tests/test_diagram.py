@@ -215,6 +215,44 @@ def test_a_replacement_block_keeps_its_own_gains():
     assert np.abs(rates["default"][w] - rates["reference"][w]).max() > 100.0
 
 
+def test_a_replacement_block_is_copied_not_changed():
+    # Realism renames signals and sets a sample period on the controller:
+    # on the block passed in, both would leak into the next diagram.
+    digital = SCENARIO.replace(realism=dataclasses.replace(
+        SCENARIO.realism, controller_rate=1000.0, torque_limit=100.0))
+    block = super_twisting(SCENARIO.block_params()["controller"])
+    labels = list(block.output_labels)
+    sampled = hybrid_force_position(digital, replace={"controller": block})
+    controller = next(s for s in sampled.syslist if s.name == "controller")
+    assert controller.sample_period == 1e-3
+    assert "tau_cmd[0]" in controller.output_labels
+    assert block.output_labels == labels
+    assert getattr(block, "sample_period", 0) == 0
+    continuous = hybrid_force_position(SCENARIO, replace={"controller": block})
+    controller = next(s for s in continuous.syslist
+                      if s.name == "controller")
+    assert not getattr(controller, "sample_period", 0)
+    assert controller.output_labels == labels
+
+
+def test_a_sampled_filter_that_would_be_unstable_is_refused():
+    # Forward Euler of xi' = w_c (S - xi) at the rate f has its pole at
+    # 1 - w_c / f: inside the unit circle for w_c / f < 2 only.
+    def digital(rate, bandwidth):
+        return SCENARIO.replace(
+            realism=dataclasses.replace(SCENARIO.realism,
+                                        controller_rate=rate),
+            sign=dataclasses.replace(SCENARIO.sign,
+                                     fuzzy_derivative_bandwidth=bandwidth))
+    with pytest.raises(ValueError, match=r"controller.sign.fuzzy_derivative"
+                                         r"_bandwidth: 1000 rad/s is too "
+                                         r"wide for realism.controller_rate "
+                                         r"= 500 Hz.*\(got 2\)"):
+        hybrid_force_position(digital(500.0, 1000.0))
+    hybrid_force_position(digital(500.0, [999.0, 500.0, 100.0]))
+    hybrid_force_position(digital(1000.0, 1000.0))
+
+
 def test_run_writes_signals_metrics_figures_and_report(tmp_path):
     result, metrics = run_scenario(SCENARIO, tmp_path, horizon=0.02,
                                    progress=False, log=lambda *a: None)
