@@ -409,6 +409,10 @@ def test_bad_sample_period_and_unknown_params_are_errors(linear):
         compiled.simulate(0.01, dt=1e-3, sample_periods={"gain": 2.5e-3})
     with pytest.raises(ValueError, match="no block named 'nothing'"):
         compiled.simulate(0.01, dt=1e-3, sample_periods={"nothing": 1e-3})
+    for bad in ("1e-3", True):
+        with pytest.raises(ValueError, match=r"sample_periods\['gain'\]: "
+                                             r"must be a number of seconds"):
+            compiled.simulate(0.01, dt=1e-3, sample_periods={"gain": bad})
     with pytest.raises(ValueError, match="unknown key 'gain_kk'; did you "
                                          "mean \\['gain_k'"):
         compiled.simulate(0.01, dt=1e-3, params={"gain_kk": 1.0})

@@ -5,6 +5,7 @@ from __future__ import annotations
 import concurrent.futures
 import difflib
 import importlib
+import numbers
 import sys
 import threading
 import time
@@ -406,7 +407,14 @@ class CompiledDiagram:
                   for name, _, _, period in self._block_settings() if period}
         chosen.update(sample_periods or {})
         for name, value in chosen.items():
-            if not value:
+            if value is None:
+                continue
+            if isinstance(value, (bool, np.bool_)) or not isinstance(
+                    value, numbers.Real):
+                raise ValueError(
+                    f"sample_periods[{name!r}]: must be a number of "
+                    f"seconds (0 or None: continuous), got {value!r}")
+            if value == 0:
                 continue
             steps = whole_steps(float(value), dt) if value > 0 else None
             if not steps:
