@@ -26,8 +26,10 @@ def _cmd_compare(args):
         print("conditions (join with '+' to combine):")
         for name, text in CONDITIONS.items():
             print(f"  {name:13s} {text}")
-        print("  and the patterns digital-<f>khz (any rate f > 0), "
-              "heavy-<n> and light-<n> (any n < 100 %)")
+        print("  and the patterns digital-<f>khz (a rate f > 0 whose hold "
+              "1/f is a whole number of steps dt/n, n <= 10; the S' filter's "
+              "bandwidth capped at f), heavy-<n> and light-<n> "
+              "(any n < 100 %)")
         return 0
     controllers, conditions = _names(args.controllers), _names(args.conditions)
     check_names(controllers, conditions)

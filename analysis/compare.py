@@ -40,6 +40,7 @@ import numpy as np
 from flexforce.blocks.baselines import (MotorPDParams, SlidingModeParams,
                                         motor_pd, rigid_idm, rigid_observer,
                                         sliding_mode)
+from flexforce.blocks.params import whole_steps
 from flexforce.blocks.robot import inverse_kinematics, mass_matrix
 from flexforce.blocks.reference import circle_output
 from flexforce.diagrams.hybrid import hybrid_force_position
@@ -155,15 +156,17 @@ def controller_setup(name, scenario):
                                 "observer": rigid_observer()}
 
 
+MAX_STEP_DIVISOR = 10
+"""A ``digital-<f>khz`` condition shortens the engine's step at most this
+many times (and the run lengthens as many)."""
+
+
 def _common_step(dt, *periods):
     """Largest ``dt / n`` that divides every period (the engine needs it)."""
-    for n in range(1, 1001):
-        step = dt / n
-        if all(abs(p / step - round(p / step)) < 1e-6 * (p / step)
-               for p in periods):
-            return step
-    raise ValueError(f"no step dt/n (n <= 1000) divides the periods "
-                     f"{periods} s")
+    for n in range(1, MAX_STEP_DIVISOR + 1):
+        if all(whole_steps(period, dt / n) for period in periods):
+            return dt / n
+    return None
 
 
 def _joint_damping(scenario, ratio):
@@ -191,10 +194,21 @@ def _with(scenario, field, **changes):
         getattr(scenario, field), **changes)})
 
 
-def _digital(scenario, rate):
+def _digital(scenario, rate, name):
     solver = scenario.solver
     step = _common_step(solver.dt, 1.0 / rate, 1.0 / solver.log_rate)
+    if step is None:
+        raise ValueError(
+            f"--conditions: {name!r}: no engine step dt/n with n <= "
+            f"{MAX_STEP_DIVISOR} (solver.dt = {solver.dt:g} s) divides both "
+            f"the hold 1/rate = {1.0 / rate:.6g} s and the log period "
+            f"{1.0 / solver.log_rate:g} s; for such a rate set "
+            f"realism.controller_rate and solver.dt in a scenario file")
     scenario = _with(scenario, "realism", controller_rate=rate)
+    # Sampled, the S' filter is stable only for w_c / rate < 2 (see
+    # realism_blocks); at lower rates it becomes a backward difference.
+    bandwidth = np.minimum(scenario.sign.fuzzy_derivative_bandwidth, rate)
+    scenario = _with(scenario, "sign", fuzzy_derivative_bandwidth=bandwidth)
     return _with(scenario, "solver", dt=step)
 
 
@@ -231,7 +245,7 @@ def _condition_part(name):
             raise ValueError(f"--conditions: {name!r}: the rate of "
                              f"digital-<f>khz must be > 0")
         rate = 1000.0 * float(match[1])
-        return lambda s: _digital(s, rate)
+        return lambda s: _digital(s, rate, name)
     match = re.fullmatch(r"(heavy|light)-(\d+(?:\.\d+)?)", name)
     if match:
         if not float(match[2]) < 100:
@@ -459,7 +473,8 @@ def compare(scenario=None, controllers=DEFAULT_CONTROLLERS,
     Raises
     ------
     ValueError
-        For an unknown controller or condition (before any run).
+        For an unknown controller or condition, or a condition that the
+        scenario cannot take (before any run).
     """
     scenario = scenario or default_scenario()
     controllers, conditions = list(controllers), list(conditions)
@@ -467,6 +482,8 @@ def compare(scenario=None, controllers=DEFAULT_CONTROLLERS,
     if not controllers or not conditions:
         raise ValueError("compare: needs at least one controller and one "
                          "condition")
+    for condition in conditions:
+        apply_condition(scenario, condition)
     engine = engine or default_engine()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

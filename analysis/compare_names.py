@@ -39,8 +39,11 @@ CONDITIONS = {
     "realistic": " + ".join(REALISTIC),
 }
 """Condition names of :func:`.compare.apply_condition`. ``digital-<f>khz``
-accepts any rate > 0, ``heavy-<n>`` and ``light-<n>`` any n below 100 (%),
-and names joined by ``+`` combine (``digital-1khz+noisy``)."""
+accepts a rate f > 0 whose hold 1/f is a whole number of engine steps
+``solver.dt / n`` for some n <= 10 (the run then takes n times as long),
+and caps the S' filter's bandwidth at the rate; ``heavy-<n>`` and
+``light-<n>`` any n below 100 (%); names joined by ``+`` combine
+(``digital-1khz+noisy``)."""
 
 DEFAULT_CONTROLLERS = tuple(CONTROLLERS)
 """Controllers that ``flexforce compare`` runs by default: all of them."""

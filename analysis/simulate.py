@@ -169,7 +169,8 @@ def simulate(diagram, scenario, *, horizon=None, engine=None, params=None,
     if sampled:
         raise ValueError(
             f"engine: python-control cannot hold the sampled blocks "
-            f"{', '.join(sampled)} between samples; use engine='compiled'")
+            f"{', '.join(sampled)} between samples; use the compiled engine "
+            f"(engine='compiled', or --engine compiled)")
     return _simulate_python_control(diagram, scenario, horizon, params, x0,
                                     progress)
 

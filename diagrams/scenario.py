@@ -107,8 +107,9 @@ class RealismSettings:
         Sample rate of a digital controller, Hz, >= 0; 0 for a continuous
         one. The controller and the switching block are evaluated at ``t_k
         = k / rate`` and held (zero-order hold); their S' filter then
-        becomes a discrete one (a backward difference when ``w_c / rate =
-        1``). The observer stays continuous: a forward-Euler step of 1 ms
+        takes forward-Euler steps ``xi <- xi + (w_c / rate) (S - xi)``: a
+        backward difference when ``w_c / rate = 1``, unstable from ``w_c /
+        rate = 2`` on (refused when the diagram is built). The observer stays continuous: a forward-Euler step of 1 ms
         would not hold its poles near -1000 rad/s. Needs the compiled
         engine, with ``solver.dt`` dividing ``1 / rate``.
     encoder_counts : float

@@ -10,6 +10,7 @@ import argparse
 import csv
 import dataclasses
 import json
+import math
 
 import numpy as np
 import pytest
@@ -162,10 +163,11 @@ def test_a_controller_rate_off_the_default_step_is_held(monkeypatch):
     result = simulate(hybrid_force_position(scenario), scenario,
                       engine="compiled")
     assert result.time[-1] == pytest.approx(0.003)
-    # Held over each sample period of 1/3000 s: at most one change per
-    # period, where the 10 kHz log would show one per sample unheld.
-    changes = np.count_nonzero(np.diff(result.signals["tau"][:, 0]))
-    assert 0 < changes <= 0.003 * 3000
+    # Sampled at k / 3000 s and held: the 10 kHz log shows sample k from
+    # its first row at or after it, row ceil(10 k / 3), and changes nowhere
+    # else.
+    changed = np.flatnonzero(np.diff(result.signals["tau"][:, 0])) + 1
+    assert changed.tolist() == [math.ceil(10 * k / 3) for k in range(1, 10)]
     # The same rate at the default step cannot be held: said when the
     # diagram is built, before anything compiles.
     coarse = scenario.replace(solver=base.solver)
@@ -175,6 +177,28 @@ def test_a_controller_rate_off_the_default_step_is_held(monkeypatch):
                                          r"whole number of steps solver.dt "
                                          r"= 0.0001 s"):
         hybrid_force_position(coarse)
+
+
+def test_a_slow_digital_controller_differentiates_s_by_backward_difference(
+        tmp_path):
+    # At 400 Hz the default w_c = 1000 rad/s would make the sampled filter
+    # unstable (pole 1 - 2.5); the condition caps it at the rate, where
+    # dS_k = (S_k - S_{k-1}) * rate.
+    base = default_scenario()
+    assert np.all(apply_condition(
+        base, "digital-1khz").sign.fuzzy_derivative_bandwidth == 1000.0)
+    scenario = apply_condition(base, "digital-0.4khz")
+    assert np.all(scenario.sign.fuzzy_derivative_bandwidth == 400.0)
+    result = simulate(hybrid_force_position(scenario), scenario,
+                      horizon=0.15, engine="compiled")
+    rows = np.arange(0, len(result.time), 25)
+    S, dS = result.signals["S"][rows], result.signals["dS"][rows]
+    np.testing.assert_allclose(dS[1:], 400.0 * np.diff(S, axis=0),
+                               rtol=1e-9, atol=1e-9 * np.abs(dS).max())
+    with pytest.raises(ValueError, match="'digital-1.001khz'"):
+        comparison.compare(base, ["pd"], ["ideal", "digital-1.001khz"],
+                           tmp_path / "out")
+    assert not (tmp_path / "out" / "runs").exists()
 
 
 def test_conditions_set_what_they_name():
@@ -194,6 +218,11 @@ def test_conditions_set_what_they_name():
     assert both.realism.torque_limit.all()
     with pytest.raises(ValueError, match="unknown condition 'windy'"):
         apply_condition(base, "ideal+windy")
+    # A hold of 0.999 ms needs dt / 500: refused, not run 500 times slower.
+    assert apply_condition(base, "digital-2.4khz").solver.dt == 1e-4 / 6
+    with pytest.raises(ValueError, match=r"'digital-1.001khz': no engine "
+                                         r"step dt/n with n <= 10"):
+        apply_condition(base, "digital-1.001khz")
     with pytest.raises(ValueError, match="'light-100': the model error n "
                                          "of heavy-<n> and light-<n> must "
                                          "be below 100"):
