@@ -38,12 +38,12 @@ def _cmd_compare(args):
     result = compare(scenario, controllers, conditions, Path(args.out),
                      horizon=args.horizon, engine=args.engine, log=log)
     completed = sum(run.ok for run in result.runs)
-    print(f"{completed} of {len(result.runs)} runs completed; wrote "
+    print(f"{completed} of {len(result.runs)} runs completed the task; wrote "
           f"{result.files['markdown']}, {result.files['csv']} and "
           f"{len(result.files['figures'])} figures")
     for claim in result.claims:
-        against = claim["against"]
-        print(f"  {claim['claim']} vs {against} @ {claim['condition']}: "
+        against = f" vs {claim['against']}" if claim["against"] else ""
+        print(f"  {claim['claim']}{against} @ {claim['condition']}: "
               f"{claim['verdict']}")
     return 0
 

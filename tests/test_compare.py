@@ -300,6 +300,90 @@ def test_claims_are_computed_from_the_table():
     assert "stsmc diverged" in text
 
 
+def test_claims_name_disagreeing_joints_and_the_boundary_layer():
+    runs = [
+        run("fstsmc", "ideal", "ok", chattering_index=[1, 1, 1],
+            tau_hf_rms_Nm=[0.1, 0.1, 0.1],
+            sliding_max_steady=[5e-6, 9e-6, 1e-5], convergence_s=0.0),
+        # Smaller on joints 1 and 2, larger on average: the reviewer's case.
+        run("stsmc", "ideal", "ok", chattering_index=[2, 2, 2],
+            tau_hf_rms_Nm=[0.3, 0.3, 0.3],
+            sliding_max_steady=[4e-6, 2e-6, 7e-5], convergence_s=0.0),
+        run("stsmc-bl", "ideal", "ok", chattering_index=[0.9, 0.9, 0.9],
+            tau_hf_rms_Nm=[0.07, 0.07, 0.07], sliding_max_steady=[2e-5] * 3,
+            convergence_s=0.0),
+        run("pd", "ideal", "ok", convergence_s=0.151),
+    ]
+    found = {(c["claim"], c["against"]): c for c in claims(runs)}
+    plain = found["chattering", "stsmc"]
+    assert plain["verdict"] == "holds"
+    assert plain["reason"] == ("smaller on 3 of 3 measures; the joints' own "
+                               "values go the other way for "
+                               "sliding_max_steady on joints 1, 2")
+    layer = found["chattering", "stsmc-bl"]
+    assert layer["verdict"] == "partly"
+    assert layer["reason"] == "smaller on 1 of 3 measures"
+    both_in_band = found["convergence", "stsmc"]
+    assert both_in_band["verdict"] == "no difference"
+    assert both_in_band["reason"] == ("neither error ever leaves the 1e-3 "
+                                      "rad band")
+    assert found["convergence", "pd"]["reason"] == (
+        "its error never leaves the 1e-3 rad band")
+    text = summary_markdown(claims(runs))
+    assert "### Less chattering than a boundary-layer sign" in text
+
+
+def test_robustness_is_claimed_only_under_model_error():
+    runs = [
+        run("fstsmc", "ideal", "ok", convergence_s=0.0),
+        run("stsmc", "ideal", "ok", convergence_s=0.0),
+        run("fstsmc", "heavy-10", "lost contact", convergence_s=None),
+        run("stsmc", "heavy-10", "ok", convergence_s=0.0),
+        run("pd", "heavy-10", "diverged"),
+        run("fstsmc", "light-20+noisy", "ok", convergence_s=0.0),
+        run("fstsmc", "digital-1khz", "ok", convergence_s=0.0),
+    ]
+    runs[2].reason = "F = 0 N at t = 2.21 s, after the settling time"
+    robust = {c["condition"]: c for c in claims(runs)
+              if c["claim"] == "robustness"}
+    assert set(robust) == {"heavy-10", "light-20+noisy"}
+    assert robust["heavy-10"]["verdict"] == "does not hold"
+    assert robust["heavy-10"]["reason"] == (
+        "lost contact: F = 0 N at t = 2.21 s, after the settling time; "
+        "completed by stsmc")
+    assert robust["light-20+noisy"]["verdict"] == "holds"
+    # A run that lost contact is no chattering or convergence evidence.
+    tested = [c for c in claims(runs) if c["condition"] == "heavy-10"
+              and c["claim"] != "robustness"]
+    assert tested and all(c["verdict"] == "not tested" for c in tested)
+    assert "fstsmc lost contact" in tested[0]["reason"]
+    text = summary_markdown(claims(runs))
+    assert "### Robust to errors in the controller's model" in text
+
+
+def test_contact_is_lost_where_the_force_first_reaches_zero_after_settling():
+    scenario = default_scenario()
+    time = np.arange(0.0, 3.0, 0.01)
+    force = np.full_like(time, 200.0)
+    force[:20] = 0.0             # the approach, before the settling time
+    assert comparison.contact_lost_at(
+        SimulationResult(time, {"F": force}), scenario) is None
+    force[221:230] = 0.0
+    force[250] = -1e-9
+    assert comparison.contact_lost_at(
+        SimulationResult(time, {"F": force}), scenario) == pytest.approx(2.21)
+
+
+def test_a_missing_chattering_metric_is_not_measured_not_never():
+    runs = [run("fstsmc", "ideal", "ok", chattering_index=[1, 1, 1],
+                convergence_s=None),
+            run("smc", "ideal", "ok", chattering_index=[2, 2, 2],
+                convergence_s=0.2)]
+    text = summary_markdown(claims(runs))
+    assert "tau_hf_rms_Nm not measured vs not measured" in text
+    assert ": never s vs 0.2 s" in text
+
+
 def test_failed_runs_are_rows_not_crashes(tmp_path, monkeypatch):
     def failing(diagram, scenario, **options):
         controller = {s.name: s for s in diagram.syslist}["controller"]
