@@ -50,7 +50,7 @@ from flexforce.diagrams.scenario import default_scenario
 from .compare_names import (CONDITIONS, CONTROLLERS, DEFAULT_CONDITIONS,
                             DEFAULT_CONTROLLERS, REALISTIC)
 from .errors import SimulationDiverged
-from .metrics import HF_CUTOFF_HZ, METRIC_KEYS
+from .metrics import HF_CUTOFF_HZ, METRIC_KEYS, contact_lost_at
 from .results import SimulationResult
 from .run import horizon_notes, scenario_metrics
 from .simulate import simulate
@@ -317,7 +317,8 @@ class PairRun:
     controller, condition : str
     status : str
         ``"ok"``, ``"lost contact"`` (completed, with metrics, but the
-        arm left the wall after the settling time: :func:`contact_lost_at`),
+        arm left the wall after the settling time:
+        :func:`~flexforce.analysis.metrics.contact_lost_at`),
         ``"diverged"`` (stopped by the divergence check), ``"failed"`` (an
         error while building or simulating) or ``"unsupported"`` (the
         engine cannot simulate the condition).
@@ -344,31 +345,6 @@ class PairRun:
     @property
     def ok(self):
         return self.status == "ok"
-
-
-def contact_lost_at(result, scenario):
-    """First time after the settling time at which the true force is 0.
-
-    The wall pushes only while the arm presses into it (design.md section
-    3), so F = 0 N there means the arm has left it and the task failed,
-    whatever the run's other metrics say.
-
-    Parameters
-    ----------
-    result : SimulationResult
-        With the true force under ``F`` (:func:`physical_signals`).
-    scenario : Scenario
-
-    Returns
-    -------
-    float or None
-        The time, s, or None if the contact held (or the run ended before
-        the settling time).
-    """
-    after = result.time >= scenario.task.settling_time
-    lost = after & (np.asarray(result.signals["F"]).reshape(
-        len(result.time)) <= 0.0)
-    return float(result.time[np.argmax(lost)]) if lost.any() else None
 
 
 def run_pair(scenario, controller, condition, *, horizon=None, engine=None,
@@ -418,7 +394,8 @@ def run_pair(scenario, controller, condition, *, horizon=None, engine=None,
             result = physical_signals(simulate(diagram, setup[0],
                                                engine=engine))
             run.metrics = scenario_metrics(result, setup[0])
-            lost = contact_lost_at(result, setup[0])
+            lost = contact_lost_at(result,
+                                   setup[0].task.settling_time)
             if lost is not None:
                 run.status = "lost contact"
                 run.reason = (f"F = 0 N at t = {lost:.4g} s, after the "

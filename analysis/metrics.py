@@ -10,7 +10,8 @@ import math
 
 import numpy as np
 
-__all__ = ["compute_metrics", "empty_metric_reasons", "METRIC_KEYS",
+__all__ = ["compute_metrics", "empty_metric_reasons", "contact_lost_at",
+           "METRIC_KEYS",
            "HF_CUTOFF_HZ", "POST_WINDOW_DELAY_S", "OBSERVER_START_S",
            "STEADY_METRICS", "POST_METRICS", "CHATTER_METRICS"]
 
@@ -208,6 +209,32 @@ def compute_metrics(result, settling_time=1.0, disturbance_time=None,
     out["engine"] = meta.get("engine")
     out["solver"] = meta.get("solver")
     return {key: _jsonable(out[key]) for key in METRIC_KEYS}
+
+
+def contact_lost_at(result, settling_time=1.0):
+    """First time after the settling time at which the true force is 0.
+
+    The wall pushes only while the arm presses into it (design.md section
+    3), so F = 0 N there means the arm has left it and the task failed,
+    whatever the other metrics say.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        With the true contact force under ``F``.
+    settling_time : float, optional
+        s.
+
+    Returns
+    -------
+    float or None
+        The time, s, or None if the contact held (or the run ended before
+        the settling time).
+    """
+    time = result.time
+    lost = (time >= settling_time) & (
+        np.asarray(result.signals["F"]).reshape(len(time)) <= 0.0)
+    return float(time[np.argmax(lost)]) if lost.any() else None
 
 
 def empty_metric_reasons(end, settling_time, disturbance_time,

@@ -9,6 +9,8 @@ import numpy as np
 
 from flexforce.blocks.plant import static_motor_angles
 
+from .metrics import contact_lost_at
+
 __all__ = ["write_report", "ringing", "claim_verdicts", "verdict",
            "NOT_MEASURED", "CONVERGENCE_CLAIM_S"]
 
@@ -207,6 +209,12 @@ def write_report(path, scenario, result, metrics, figures=()):
                   f"{m['simulated_s']:.4g} s of the {scenario.task.horizon:g}"
                   f" s asked for: {result.meta.get('reason')}. Everything "
                   f"below covers only the part before the stop.", ""]
+    lost = contact_lost_at(result, scenario.task.settling_time)
+    if lost is not None:
+        lines += [f"**The arm left the wall** at t = {lost:.4g} s (F = 0 N "
+                  f"after the settling time of "
+                  f"{scenario.task.settling_time:g} s): the task failed "
+                  f"there, whatever the metrics below say.", ""]
     lines += [
         f"Task: circle of radius {scenario.circle.radius} m about "
         f"{np.round(scenario.circle.centre, 4).tolist()} m in the "

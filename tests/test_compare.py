@@ -21,6 +21,7 @@ from flexforce.analysis import engine
 from flexforce.analysis.compare import (PairRun, apply_condition, claims,
                                         physical_signals, summary_markdown)
 from flexforce.analysis.errors import SimulationDiverged
+from flexforce.analysis.metrics import contact_lost_at
 from flexforce.analysis.results import SimulationResult
 from flexforce.analysis.run import scenario_metrics
 from flexforce.analysis.simulate import initial_state, simulate
@@ -366,12 +367,12 @@ def test_contact_is_lost_where_the_force_first_reaches_zero_after_settling():
     time = np.arange(0.0, 3.0, 0.01)
     force = np.full_like(time, 200.0)
     force[:20] = 0.0             # the approach, before the settling time
-    assert comparison.contact_lost_at(
-        SimulationResult(time, {"F": force}), scenario) is None
+    assert contact_lost_at(SimulationResult(time, {"F": force}),
+                           scenario.task.settling_time) is None
     force[221:230] = 0.0
     force[250] = -1e-9
-    assert comparison.contact_lost_at(
-        SimulationResult(time, {"F": force}), scenario) == pytest.approx(2.21)
+    assert contact_lost_at(SimulationResult(time, {"F": force}),
+                           scenario.task.settling_time) == pytest.approx(2.21)
 
 
 def test_a_missing_chattering_metric_is_not_measured_not_never():

@@ -169,6 +169,18 @@ def test_a_measured_passing_run_holds(tmp_path):
                                   "force": "holds (1 N)"}
 
 
+def test_a_run_that_leaves_the_wall_says_when(tmp_path):
+    result = synthetic_result(3.0)
+    force = result.signals["F"]
+    force[int(0.5 * RATE_HZ)] = 0.0      # the approach: not a failure
+    report, _ = report_of(tmp_path, result)
+    assert "left the wall" not in report
+    force[int(2.25 * RATE_HZ):int(2.3 * RATE_HZ)] = 0.0
+    report, _ = report_of(tmp_path, result)
+    assert ("**The arm left the wall** at t = 2.25 s (F = 0 N after the "
+            "settling time of 1 s)") in report
+
+
 def test_claim_verdicts_on_metrics_dicts():
     from flexforce.analysis.report import claim_verdicts
     empty = dict.fromkeys(["convergence_s", "position_error_rms_m",
