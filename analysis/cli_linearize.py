@@ -95,17 +95,29 @@ def _command(args):
     margins = summary["force_loop"]["margins"]
     print(f"wrote {out / 'linear.json'} and {len(summary['figures'])} "
           f"figures")
+    resonances = margins["resonances_rad_s"]
+    left_out = (f" (leaving out the undamped joint resonances at "
+                f"{', '.join(f'{w:.4g}' for w in resonances)} rad/s, where "
+                f"|L| crosses 1 too)" if resonances else "")
     print(f"  gain margin {margins['gain_margin']:.4g} at "
           f"{margins['phase_crossover_rad_s']:.4g} rad/s, phase margin "
           f"{margins['phase_margin_deg']:.4g} deg at "
-          f"{margins['gain_crossover_rad_s']:.4g} rad/s (leaving out the "
-          f"undamped joint resonances at "
-          f"{', '.join(f'{w:.4g}' for w in margins['resonances_rad_s'])} "
-          f"rad/s, where |L| crosses 1 too)")
+          f"{margins['gain_crossover_rad_s']:.4g} rad/s{left_out}")
+    unstable = summary["force_loop"]["open_loop_unstable_poles"]
+    if unstable:
+        print(f"  the open loop P_f has {len(unstable)} unstable poles "
+              f"(largest real part {max(p['real'] for p in unstable):.3g} "
+              f"1/s), so the margins alone do not decide stability")
     limits = summary["force_loop"]["limits"]
-    print(f"  stable up to Kp = {limits['kp_max']:.4g} (Ki = "
-          f"{limits['ki']:g}) and Ki = {limits['ki_max']:.4g} (Kp = "
-          f"{limits['kp']:g})")
+    if math.isnan(limits["kp_max"]) or math.isnan(limits["ki_max"]):
+        worst = max(summary["eigenvalues"], key=lambda e: e["real"])
+        print(f"  unstable at the scenario's gains (Kp = {limits['kp']:g}, "
+              f"Ki = {limits['ki']:g}): largest real part "
+              f"{worst['real']:.3g} 1/s, {worst['interpretation']}")
+    else:
+        print(f"  stable up to Kp = {limits['kp_max']:.4g} (Ki = "
+              f"{limits['ki']:g}) and Ki = {limits['ki_max']:.4g} (Kp = "
+              f"{limits['kp']:g})")
     if "validation" in summary:
         validation = summary["validation"]
         counts = {}
@@ -152,8 +164,9 @@ def linear_analysis(scenario, out, phase=None, treatment=None, grid=10,
 
     Notes
     -----
-    Everything here is small-signal, about one equilibrium at which the
-    controller's model is exact and the observer's estimate is right:
+    Everything here is small-signal, about one equilibrium (with the
+    scenario's model errors, if any) at which the observer's estimate is
+    settled:
     gains that the maps call stable can still diverge in the paper's task,
     whose payload is a large disturbance. With the compiled engine, the
     task diverged at (G, observer pole) = (1, -10 1/s), (1, -96.5),
@@ -166,8 +179,8 @@ def linear_analysis(scenario, out, phase=None, treatment=None, grid=10,
 
     from . import linear_plots as plots
     from .linear_blocks import SlidingTreatment
-    from .linear_loop import (force_loop, pi_limits, pi_stability_map,
-                              root_locus, stability_map)
+    from .linear_loop import (force_loop, is_stable, pi_limits,
+                              pi_stability_map, root_locus, stability_map)
     from .linear_validation import (FORCE_STEP, VALIDATION_HORIZON,
                                     agreement, map_validation_points,
                                     pi_validation_points, validate as run)
@@ -206,6 +219,9 @@ def linear_analysis(scenario, out, phase=None, treatment=None, grid=10,
     loop = force_loop(scenario, treatment, point)
     summary["force_loop"] = {
         "margins": loop.margins, "limits": pi_limits(loop),
+        "open_loop_unstable_poles": [
+            _complex(pole) for pole in np.linalg.eigvals(loop.plant.A)
+            if not is_stable([pole])],
         "kp": loop.kp, "ki": loop.ki,
         "plant_dc_gain_N_per_m": float(np.real(ct.dcgain(loop.plant)))}
     figures = [plots.plot_bode(loop, out / "force_loop_bode.png"),

@@ -545,3 +545,32 @@ def test_map_title_explains_markers_only_when_it_draws_them(tmp_path,
     title = _map_title(tmp_path, monkeypatch, [off_map, on_map])
     assert legend in title
     assert "hatched: unstable" in title
+
+
+def test_the_command_says_when_the_loop_is_unstable_at_its_gains(
+        monkeypatch, capsys):
+    # A 10 % heavy model gives the joint modes negative damping: the
+    # printout must say so instead of "stable up to Kp = nan".
+    from flexforce.analysis import cli_linearize
+    pole = {"real": 1.57, "imag": 902.0}
+    summary = {"force_loop": {
+        "margins": {"gain_margin": 6.4, "phase_crossover_rad_s": 134.0,
+                    "phase_margin_deg": 93.7, "gain_crossover_rad_s": 16.6,
+                    "resonances_rad_s": []},
+        "open_loop_unstable_poles": [pole, {"real": 1.2, "imag": 500.0}],
+        "limits": {"kp": 0.5, "ki": 15.0, "kp_max": math.nan,
+                   "ki_max": math.nan}},
+        "eigenvalues": [dict(pole, interpretation="joint flexible mode"),
+                        {"real": -12.4, "imag": 0.0,
+                         "interpretation": "force loop"}],
+        "figures": []}
+    monkeypatch.setattr(cli_linearize, "linear_analysis",
+                        lambda *args, **options: summary)
+    args = _parser().parse_args(["linearize", "--no-validate"])
+    assert args.handler(args) == 0
+    printed = capsys.readouterr().out
+    assert "leaving out" not in printed and "nan" not in printed
+    assert ("the open loop P_f has 2 unstable poles (largest real part "
+            "1.57 1/s)") in printed
+    assert ("unstable at the scenario's gains (Kp = 0.5, Ki = 15): largest "
+            "real part 1.57 1/s, joint flexible mode") in printed
