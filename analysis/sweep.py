@@ -24,11 +24,13 @@ Each point gets a status:
     :data:`UNSTABLE_FORCE_FLOOR_N`), or the force error is growing: its
     peak over the last quarter of the judged window exceeds
     :data:`UNSTABLE_GROWTH` times its peak over the third quarter (and
-    the floor). The judged window starts at the settling time, or half a
-    second after the payload arrives, like the metrics' steady windows.
+    the floor). The judged windows are those of the metrics: from the
+    settling time to the payload, and from half a second after the payload
+    to the end (each where the run reaches it).
 ``ok``
-    Neither. A run that ends before the judged window has room for the
-    test is ``ok`` with the reason "too short to judge".
+    Neither. A run too short for any judged window is ``ok`` with the
+    reason "too short to judge"; one that ends before the window after the
+    payload, with "judged before the payload only".
 
 Examples
 --------
@@ -87,12 +89,40 @@ UNSTABLE_GROWTH = 2.0
 """Growth of the force error's peak from the third quarter to the fourth."""
 
 
-def _judged_start(scenario, end):
+def _judged_windows(scenario, end):
+    """The windows judged, latest first: after the payload (from half a
+    second after it), and before it (from the settling time)."""
     start = scenario.task.settling_time
     disturbance = scenario.disturbance_time
-    if disturbance is not None and disturbance < end:
-        start = max(start, disturbance + 0.5)
-    return start
+    if disturbance is None or disturbance >= end:
+        return [(start, end)]
+    return [(max(start, disturbance + 0.5), end), (start, disturbance)]
+
+
+def _judge(time_, error, desired, start, stop):
+    """Why the force is not under control over [start, stop], or None."""
+    inside = (time_ >= start - 1e-12) & (time_ <= stop + 1e-12)
+    last = inside & (time_ >= stop - END_WINDOW_S - 1e-12)
+    worst = float(np.max(np.abs(error[last])))
+    bound = max(UNSTABLE_FORCE_FRACTION * float(np.max(np.abs(
+        desired[last]))), UNSTABLE_FORCE_FLOOR_N)
+    if worst > bound:
+        return (f"|F - F_d| reaches {worst:.4g} N in the last "
+                f"{END_WINDOW_S:g} s of [{start:g}, {stop:g}] s (bound "
+                f"{bound:.4g} N)")
+    length = stop - start
+    if length >= 4 * END_WINDOW_S:
+        third = inside & (time_ >= start + 0.5 * length - 1e-12) & \
+            (time_ < start + 0.75 * length - 1e-12)
+        fourth = inside & (time_ >= start + 0.75 * length - 1e-12)
+        before = float(np.max(np.abs(error[third])))
+        after = float(np.max(np.abs(error[fourth])))
+        if after > UNSTABLE_GROWTH * before and \
+                after > UNSTABLE_FORCE_FLOOR_N:
+            return (f"the force error grows: peak {after:.4g} N over the "
+                    f"last quarter of [{start:g}, {stop:g}] s against "
+                    f"{before:.4g} N over the third")
+    return None
 
 
 def classify(result, scenario):
@@ -105,46 +135,36 @@ def classify(result, scenario):
         ``meta["reason"]``, and the signals ``F`` and ``F_d``.
     scenario : Scenario
         The point's scenario: its settling time and payload set the
-        judged window.
+        judged windows.
 
     Returns
     -------
     (str, str or None)
-        The status (one of :data:`STATUSES`) and why.
+        The status (one of :data:`STATUSES`) and why; an ``ok`` run that
+        could not be judged over every window says which it missed.
     """
     if result.meta.get("status", "ok") != "ok":
         return "diverged", (result.meta.get("reason")
                             or "the engine stopped the run")
     time_ = np.asarray(result.time)
-    error = np.asarray(result.signals["F"]) - np.asarray(
-        result.signals["F_d"])
+    desired = np.asarray(result.signals["F_d"]).reshape(len(time_))
+    error = np.asarray(result.signals["F"]).reshape(len(time_)) - desired
     if not np.all(np.isfinite(error)):
         return "unstable", "the force error is not finite"
     end = time_[-1]
-    start = _judged_start(scenario, end)
-    if end - start < END_WINDOW_S:
+    windows = _judged_windows(scenario, end)
+    judged = [(a, b) for a, b in windows if b - a >= END_WINDOW_S]
+    for start, stop in judged:
+        reason = _judge(time_, error, desired, start, stop)
+        if reason:
+            return "unstable", reason
+    if not judged:
         return "ok", (f"too short to judge: the run ends at {end:g} s, the "
-                      f"judged window starts at {start:g} s")
-    last = time_ >= end - END_WINDOW_S - 1e-12
-    worst = float(np.max(np.abs(error[last])))
-    bound = max(UNSTABLE_FORCE_FRACTION * float(np.max(np.abs(
-        result.signals["F_d"][last]))), UNSTABLE_FORCE_FLOOR_N)
-    if worst > bound:
-        return "unstable", (f"|F - F_d| reaches {worst:.4g} N in the last "
-                            f"{END_WINDOW_S:g} s (bound {bound:.4g} N)")
-    length = end - start
-    if length >= 4 * END_WINDOW_S:
-        third = (time_ >= start + 0.5 * length - 1e-12) & \
-            (time_ < start + 0.75 * length - 1e-12)
-        fourth = time_ >= start + 0.75 * length - 1e-12
-        before = float(np.max(np.abs(error[third])))
-        after = float(np.max(np.abs(error[fourth])))
-        if after > UNSTABLE_GROWTH * before and \
-                after > UNSTABLE_FORCE_FLOOR_N:
-            return "unstable", (
-                f"the force error grows: peak {after:.4g} N over the last "
-                f"quarter of [{start:g}, {end:g}] s against {before:.4g} N "
-                f"over the third")
+                      f"judged window starts at {windows[-1][0]:g} s")
+    if len(judged) < len(windows):
+        return "ok", (f"judged before the payload only: the window after "
+                      f"it starts at {windows[0][0]:g} s, the run ends at "
+                      f"{end:g} s")
     return "ok", None
 
 

@@ -454,6 +454,9 @@ def _empty_metrics(table):
     return list(grouped.items())
 
 
+_NUMBER = re.compile(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?")
+
+
 def summary_lines(table):
     """What the sweep holds: scenario, space, counts, the commonest reasons.
 
@@ -464,8 +467,9 @@ def summary_lines(table):
     Returns
     -------
     list of str
-        The scenario and its horizon, the space, the counts by status, the
-        three commonest reasons of the points that are not ``ok``, and the
+        The scenario and its horizon, the space, the counts by status, how
+        many ``ok`` points could not be judged in full (and why), the three
+        commonest reasons of the points that are not ``ok``, and the
         metrics that no ``ok`` point has, with why (e.g. a horizon that
         ends before the payload leaves every post-disturbance metric
         empty).
@@ -484,11 +488,21 @@ def summary_lines(table):
         + ", ".join(f"{counts.get(s, 0)} {s}" for s in
                     ("ok", "unstable", "diverged")),
     ]
-    reasons = collections.Counter(
-        (s, r) for s, r in zip(table.status, table.raw["reason"])
-        if s != "ok" and r)
-    for (status, reason), count in reasons.most_common(3):
-        lines.append(f"  {count} {status}: {reason}")
+    # Reasons carry times and values: group them by their words.
+    groups = collections.defaultdict(list)
+    for status, reason in zip(table.status, table.raw["reason"]):
+        if reason:
+            groups[status, _NUMBER.sub("#", reason)].append(reason)
+    unjudged = sorted(((key, found) for key, found in groups.items()
+                       if key[0] == "ok"), key=lambda item: -len(item[1]))
+    for _, found in unjudged:
+        lines.append(f"  {len(found)} of the ok points: {found[0]}"
+                     + (" (or similar)" if len(set(found)) > 1 else ""))
+    failed = sorted(((key, found) for key, found in groups.items()
+                     if key[0] != "ok"), key=lambda item: -len(item[1]))
+    for (status, _), found in failed[:3]:
+        lines.append(f"  {len(found)} {status}: {found[0]}"
+                     + (" (or similar)" if len(set(found)) > 1 else ""))
     for reason, keys in _empty_metrics(table):
         # A heatmap or a condition on these would show nothing: say so and
         # why, instead of leaving NaN columns to puzzle over.

@@ -320,3 +320,16 @@ def test_a_sweep_summary_uses_each_point_s_payload(tmp_path):
 def test_a_long_enough_sweep_summary_names_no_empty_metric(tmp_path):
     lines = summary_of(tmp_path, 3.0, ["stc_beta=40,60"])
     assert not [line for line in lines if line.startswith("no ok point")]
+
+
+def test_a_sweep_summary_counts_the_ok_points_it_could_not_judge(tmp_path):
+    # 0.5 s: before the settling time's window has room; 2.3 s: the
+    # payload at 2 s leaves only the window before it.
+    lines = summary_of(tmp_path / "short", 0.5, ["stc_beta=40,60"])
+    assert ("  2 of the ok points: too short to judge: the run ends at 0.5 s,"
+            " the judged window starts at 1 s") in lines
+    lines = summary_of(tmp_path / "payload", 2.3, ["stc_beta=40,60"])
+    assert ("  2 of the ok points: judged before the payload only: the "
+            "window after it starts at 2.5 s, the run ends at 2.3 s") in lines
+    lines = summary_of(tmp_path / "long", 3.0, ["stc_beta=40,60"])
+    assert not [line for line in lines if "of the ok points" in line]

@@ -317,6 +317,22 @@ def test_status_separates_ok_unstable_and_diverged():
     assert status == "ok" and "too short to judge" in reason
 
 
+def test_a_run_that_ends_soon_after_the_payload_is_judged_before_it():
+    scenario = default_scenario()      # settles at 1 s, payload at 2 s
+    # Ends at 2.3 s, before the window after the payload (from 2.5 s).
+    wild = _force_run(lambda t: np.where(t < 1.95, 0.5, 300.0), horizon=2.3)
+    status, reason = classify(wild, scenario)
+    assert (status, reason) == ("unstable", "|F - F_d| reaches 300 N in the "
+                                "last 0.1 s of [1, 2] s (bound 20 N)")
+    quiet = _force_run(lambda t: 0.5 * np.sin(40 * t), horizon=2.3)
+    assert classify(quiet, scenario) == (
+        "ok", "judged before the payload only: the window after it starts "
+        "at 2.5 s, the run ends at 2.3 s")
+    # Both windows are judged once the run reaches the later one.
+    late = _force_run(lambda t: np.where(t > 2.9, 30.0, 0.5))
+    assert "of [2.5, 3] s" in classify(late, scenario)[1]
+
+
 # -- runs ------------------------------------------------------------------
 
 def test_a_small_grid_gives_the_metrics_of_each_point_run_alone(tmp_path):
