@@ -99,6 +99,9 @@ def _cmd_report(args):
 
     if args.minimise and args.maximise:
         raise FlexforceError("--minimise and --maximise: choose one")
+    if args.no_figures and (args.heatmap or args.pareto):
+        raise FlexforceError("--no-figures: cannot be combined with "
+                             "--heatmap or --pareto, which draw figures")
     table = SweepTable(args.dir)
     _check_expressions(table, args)
     for line in summary_lines(table):
@@ -118,10 +121,15 @@ def _cmd_report(args):
         if args.pareto:
             x_metric, _, y_metric = args.pareto.partition(":")
         else:
+            def measured(expression):
+                return np.isfinite(table.values(expression)[table.ok()]).any()
             x_metric = next((m for m in ("force_error_rms_N_post",
                                          "force_error_rms_N_pre")
-                             if np.isfinite(table.values(m)).any()), None)
+                             if measured(m)), None)
             y_metric = DEFAULT_PARETO_Y
+            if x_metric is None or not measured(y_metric):
+                # The summary has said which metrics no ok point has.
+                x_metric = None
         if x_metric is not None:
             path, front = write_pareto(table, x_metric, y_metric)
             written.append(path)
@@ -136,7 +144,9 @@ def _cmd_report(args):
     if args.where or args.minimise or args.maximise:
         objective = args.minimise or args.maximise
         rows, _ = best_points(table, args.where, objective,
-                              maximise=bool(args.maximise), top=args.top)
+                              maximise=bool(args.maximise), top=None)
+        matching = len(rows)
+        rows = rows[:args.top]
         extra = []
         if objective:
             extra.append((objective, table.values(objective)))
@@ -144,9 +154,9 @@ def _cmd_report(args):
             names = table.expression(args.where, "condition").names
             extra += [(n, table.columns[n]) for n in dict.fromkeys(names)
                       if n not in table.parameters and n != objective]
-        what = (f"best {len(rows)} by "
+        what = (f"best {len(rows)} of {matching} by "
                 f"{'largest' if args.maximise else 'smallest'} {objective}"
-                if objective else f"{len(rows)} points")
+                if objective else f"{len(rows)} of {matching} points")
         print(f"{what} among the ok points"
               + (f" with {args.where}" if args.where else "") + ":")
         if rows.size:

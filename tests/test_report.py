@@ -333,3 +333,17 @@ def test_a_sweep_summary_counts_the_ok_points_it_could_not_judge(tmp_path):
             "window after it starts at 2.5 s, the run ends at 2.3 s") in lines
     lines = summary_of(tmp_path / "long", 3.0, ["stc_beta=40,60"])
     assert not [line for line in lines if "of the ok points" in line]
+
+
+def test_no_default_pareto_front_on_a_metric_no_point_has(tmp_path,
+                                                          monkeypatch,
+                                                          capsys):
+    from flexforce.analysis import cli
+    lines = summary_of(tmp_path, 0.5, ["stc_beta=40,60"])
+    assert any(line.startswith("no ok point has") and "chattering_index"
+               in line for line in lines)
+    monkeypatch.setattr(cli, "_COMMAND_MODULES",
+                        ("flexforce.analysis.cli_sweep",))
+    assert cli.main(["sweep-report", str(tmp_path)]) == 0
+    assert "Pareto front" not in capsys.readouterr().out
+    assert not (tmp_path / "pareto.png").exists()

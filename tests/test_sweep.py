@@ -631,9 +631,20 @@ def test_report_finds_the_best_points_under_constraints(tmp_path,
                      where, "--minimise", "mean(chattering_index)"]) == 0
     printed = capsys.readouterr().out
     assert "points stored: 24 of 24: 16 ok, 0 unstable, 8 diverged" in printed
-    assert "best 5 by smallest mean(chattering_index)" in printed
+    assert len(expected) > 5
+    assert (f"best 5 of {len(expected)} by smallest mean(chattering_index)"
+            in printed)
     assert (tmp_path / "points.csv").exists()
     assert (tmp_path / "pareto.png").exists()
+    # A plain filter counts every match, not the --top it lists.
+    assert cli.main(["sweep-report", str(tmp_path), "--no-figures",
+                     "--where", where, "--top", "2"]) == 0
+    assert (f"2 of {len(expected)} points among the ok points with {where}:"
+            in capsys.readouterr().out)
+    assert cli.main(["sweep-report", str(tmp_path), "--no-figures",
+                     "--heatmap", "convergence_s"]) == 2
+    assert "--no-figures: cannot be combined with --heatmap" in \
+        capsys.readouterr().err
     assert cli.main(["sweep-report", str(tmp_path), "--no-figures",
                      "--where", "max(chattering_index < 1"]) == 2
 
