@@ -493,6 +493,11 @@ def run_sweep(scenario, space, out_dir, *, runner=None, workers=1, dask=None,
         raise FlexforceError("--workers and --dask: choose one (the Dask "
                              "cluster has its own workers)")
     PointBuilder(scenario).check(space)
+    from .engine import check_horizon
+    try:
+        check_horizon(scenario.task.horizon, scenario.solver.dt)
+    except ValueError as error:
+        raise FlexforceError(str(error)) from None
     points = space.points()
     store = SweepStore(out_dir, scenario, space, resume=resume,
                        overwrite=overwrite)

@@ -420,16 +420,17 @@ class PointBuilder:
         """Check every spec of `space` against the scenario.
 
         Each key must be a numeric parameter of a block (or a choice, for
-        a list of strings), each joint index in range, and each value
-        accepted by the block's parameters on its own, so that a negative
-        gain is reported before any run; a value of the reference's must
-        also keep the whole circle within the arm's reach.
+        a list of strings), each joint index in range, and each value (of a
+        grid, a list or the samples) accepted by the block's parameters on
+        its own, so that a negative gain is reported before any run; a
+        value of the reference's must also keep the whole circle within
+        the arm's reach.
 
         Raises
         ------
         FlexforceError
         """
-        for spec in space.specs:
+        for column, spec in enumerate(space.specs):
             slot = self.slots.get(spec.key)
             if slot is None:
                 keys = self.sweepable()
@@ -464,8 +465,14 @@ class PointBuilder:
                             "is not a per-joint parameter")
                     raise FlexforceError(f"--param {spec.text}: {spec.key} "
                                          f"{what}")
-            values = spec.values if spec.kind == "list" else \
-                (spec.start, spec.stop) if spec.count is None else spec.grid()
+            if spec.kind == "list":
+                values = spec.values
+            elif spec.count is None:
+                # Sampled: every value drawn (a whole-number parameter
+                # fails between its ends, not at them).
+                values = dict.fromkeys(p[column] for p in space.points())
+            else:
+                values = spec.grid()
             for v in values:
                 try:
                     point, _ = self.build({spec.name: v})

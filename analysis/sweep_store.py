@@ -83,6 +83,14 @@ def _json_value(value):
     return int(number) if isinstance(value, int) else number
 
 
+def _space_text(description):
+    """The specs and how they are covered, from ``Space.describe()``."""
+    how = (f"{description['samples']} {description['sampler']} samples, "
+           f"seed {description['seed']}" if description.get("samples")
+           else "full grid")
+    return f"{' '.join(description.get('params', []))}; {how}"
+
+
 class SweepStore:
     """The database of one sweep, open for writing.
 
@@ -121,6 +129,7 @@ class SweepStore:
             self.scenario_hash = scenario.digest()
             self.horizon = scenario.task.horizon
             self.space_hash = space.digest()
+            self.space_description = space.describe()
             self.names = space.names
             clashes = set(self.names) & set(metric_columns()) | (
                 set(self.names) & {"point", "params", "status", "reason",
@@ -195,8 +204,10 @@ class SweepStore:
         if meta.get("space_hash") != self.space_hash:
             space = json.loads(meta.get("space", "{}"))
             differences.append(
-                f"another space ({' '.join(space.get('params', []))}, hash "
-                f"{meta.get('space_hash')}; this one is {self.space_hash})")
+                f"another space ({_space_text(space)}, hash "
+                f"{meta.get('space_hash')}; this one is "
+                f"{_space_text(self.space_description)}, hash "
+                f"{self.space_hash})")
         if differences:
             raise FlexforceError(
                 f"{self.path} holds a sweep of {' and of '.join(differences)}"

@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from flexforce.analysis import cli
-from flexforce.analysis.errors import SimulationDiverged
+from flexforce.analysis.errors import FlexforceError, SimulationDiverged
 from flexforce.analysis.results import SimulationResult
 from flexforce.analysis.run import scenario_metrics
 from flexforce.analysis.simulate import initial_state, simulate
@@ -496,6 +496,41 @@ def test_a_read_only_sweep_folder_can_be_read(tmp_path):
         folder.chmod(0o755)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "24"
+
+
+def test_bad_horizons_and_sampled_values_are_refused_before_the_store(
+        tmp_path):
+    # Refused before sweep.sqlite exists, so the corrected command runs.
+    with pytest.raises(FlexforceError, match=r"horizon: 1e-05 s is not a "
+                                             r"whole number of steps "
+                                             r"solver.dt = 0.0001 s"):
+        sweep(default_scenario(), ["stc_beta=40,60"], tmp_path,
+              runner=synthetic_runner, horizon=1e-5, progress=False)
+    # ref_direction is +1 or -1: the ends of -1:1 pass, the samples not.
+    with pytest.raises(FlexforceError, match=r"--param ref_direction=-1:1: "
+                                             r"ref_direction"):
+        sweep(default_scenario(), Space(["ref_direction=-1:1"], samples=4),
+              tmp_path, runner=synthetic_runner, horizon=SYNTHETIC_HORIZON,
+              progress=False)
+    assert not (tmp_path / "sweep.sqlite").exists()
+    assert len(sweep(default_scenario(), ["ref_direction=-1,1"], tmp_path,
+                     runner=synthetic_runner, horizon=SYNTHETIC_HORIZON,
+                     progress=False)) == 2
+
+
+def test_another_seed_is_named_as_what_differs(tmp_path):
+    space = ["stc_beta=40:80", "stc_alpha=log:300:1200"]
+    sweep(default_scenario(), Space(space, samples=3, seed=3), tmp_path,
+          runner=synthetic_runner, horizon=SYNTHETIC_HORIZON, progress=False)
+    with pytest.raises(FlexforceError, match=r"another space \(stc_beta=40:80"
+                                             r" stc_alpha=log:300:1200; 3 lhs "
+                                             r"samples, seed 3, hash \w+; "
+                                             r"this one is stc_beta=40:80 "
+                                             r"stc_alpha=log:300:1200; 3 lhs "
+                                             r"samples, seed 4, hash"):
+        sweep(default_scenario(), Space(space, samples=3, seed=4), tmp_path,
+              runner=synthetic_runner, horizon=SYNTHETIC_HORIZON,
+              resume=True, progress=False)
 
 
 def test_a_folder_of_another_sweep_is_refused_unless_overwritten(tmp_path):

@@ -103,7 +103,7 @@ import importlib
 # rest of the engine.
 _PUBLIC = {"compile_diagram": "compiled", "simulate": "compiled",
            "simulate_compiled": "compiled", "run_compiled": "compiled",
-           "CompiledDiagram": "compiled",
+           "CompiledDiagram": "compiled", "check_horizon": "compiled",
            "DEFAULT_DT": "compiled", "DEFAULT_STATE_BOUND": "compiled",
            "SimulationResult": "results", "StabilityReport": "stability",
            "cache_directory": "codegen"}

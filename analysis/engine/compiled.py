@@ -152,7 +152,7 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None,
     """
     from ..simulate import compile_for_task, engine_outputs, initial_state
 
-    _check_horizon(horizon, scenario.solver.dt)
+    check_horizon(horizon, scenario.solver.dt)
     compiled = compile_for_task(diagram)
     if initial is None:
         initial = initial_state(diagram, scenario, params,
@@ -161,8 +161,19 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None,
                         params=params, progress=progress)
 
 
-def _check_horizon(horizon, dt):
-    """A task's horizon must be a whole number of the engine's steps."""
+def check_horizon(horizon, dt):
+    """Refuse a task's horizon that is not a whole number of steps.
+
+    Parameters
+    ----------
+    horizon, dt : float
+        The horizon and the engine's step ``solver.dt``, s.
+
+    Raises
+    ------
+    ValueError
+        Naming ``task.horizon`` and ``--horizon``.
+    """
     if whole_steps(horizon, dt) is None:
         raise ValueError(f"horizon: {horizon:g} s is not a whole number of "
                          f"steps solver.dt = {dt:g} s (set task.horizon or "
@@ -206,7 +217,7 @@ def run_compiled(compiled, scenario, *, horizon, initial, params=None,
     from ..simulate import DIVERGENCE_BOUND, _steps_per_log, member_result
 
     solver = scenario.solver
-    _check_horizon(horizon, solver.dt)
+    check_horizon(horizon, solver.dt)
     result = compiled.simulate(
         horizon, dt=solver.dt, x0=initial, params=params or {},
         log_every=_steps_per_log(solver), state_bound=DIVERGENCE_BOUND)
