@@ -59,7 +59,7 @@ __all__ = ["CONTROLLERS", "CONDITIONS", "DEFAULT_CONTROLLERS",
            "DEFAULT_CONDITIONS", "controller_setup", "apply_condition",
            "check_names", "default_engine", "physical_signals", "run_pair",
            "compare", "claims", "summary_markdown", "PairRun", "Comparison",
-           "CHATTERING_MEASURES", "SAVED_SIGNALS"]
+           "CHATTERING_MEASURES", "CHATTERING_BASELINES", "SAVED_SIGNALS"]
 
 CHATTERING_MEASURES = (
     ("chattering_index", "total variation of tau", "N m/s"),
@@ -496,9 +496,13 @@ def compare(scenario=None, controllers=DEFAULT_CONTROLLERS,
     if horizon is not None and not (math.isfinite(horizon) and horizon > 0):
         raise ValueError(f"horizon: must be a finite number > 0, got "
                          f"{horizon!r}")
+    engine = engine or default_engine()
+    if engine == "compiled":
+        from .engine import check_horizon
+        check_horizon(scenario.task.horizon if horizon is None else horizon,
+                      scenario.solver.dt)
     for condition in conditions:
         apply_condition(scenario, condition)
-    engine = engine or default_engine()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     span = scenario.task.horizon if horizon is None else horizon

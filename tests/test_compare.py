@@ -199,6 +199,10 @@ def test_a_slow_digital_controller_differentiates_s_by_backward_difference(
     with pytest.raises(ValueError, match="'digital-1.001khz'"):
         comparison.compare(base, ["pd"], ["ideal", "digital-1.001khz"],
                            tmp_path / "out")
+    with pytest.raises(ValueError, match="horizon: 0.00015 s is not a whole "
+                                         "number of steps"):
+        comparison.compare(base, ["pd"], ["ideal"], tmp_path / "out",
+                           horizon=1.5e-4, engine="compiled")
     assert not (tmp_path / "out" / "runs").exists()
 
 
