@@ -12,10 +12,12 @@ CONTROLLERS = {
     "fstsmc": "super-twisting with the fuzzy sign (the paper's)",
     "stsmc": "super-twisting with the plain sign",
     "stsmc-bl": "super-twisting with a boundary layer sat(S / stc_phi)",
-    "smc": "first-order sliding mode u_eq - k sign(S)",
-    "pd": "motor-side PD with spring-torque feed-forward",
-    "rigid": "super-twisting (fuzzy sign) on a rigid-joint model: "
-             "theta_d = q_d, q_hat = theta",
+    "smc": "first-order sliding mode u_eq - k sign(S), k = 10 N m",
+    "pd": "motor-side PD with spring-torque feed-forward, no integral "
+          "action",
+    "rigid": "super-twisting (fuzzy sign) with theta_d = q_d, q_hat = "
+             "theta: no gravity, contact or link-inertia torque (not "
+             "computed torque)",
 }
 """Controller names of :func:`.compare.controller_setup` and what each is."""
 

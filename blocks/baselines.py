@@ -18,7 +18,11 @@ theta_d``:
   (d the lumped perturbation of :mod:`~flexforce.blocks.super_twisting`):
   it reaches ``S = 0`` in finite time when ``k > |d|``, and then switches
   at the integrator's rate. ``sgn`` comes from the switching block, so the
-  plain sign or a boundary layer are that block's ``stc_sign`` mode.
+  plain sign or a boundary layer are that block's ``stc_sign`` mode. The
+  default k = 10 N m is an empirical choice, about 1.5 times what the
+  perturbation reaches in the paper's task (see
+  :class:`SlidingModeParams`), not the result of a rule shared with the
+  other controllers.
 - :func:`motor_pd`, a motor-side PD with gravity and elastic-torque
   feed-forward::
 
@@ -40,16 +44,57 @@ theta_d``:
   s) it diverged after the payload at Kp = B (150 rad/s)^2, oscillated to
   kilonewton-metres by 6 s at B (300 rad/s)^2 and diverged within a second
   there with a 20 % heavy model; this form ran all three cases. ``q_hat`` and
-  ``sgn`` are not used; ``S = e' + w e`` is output for the switching block
-  and the logs.
-- :func:`rigid_idm` and :func:`rigid_observer` turn the diagram into one
-  that ignores the joints' flexibility: the motors are sent straight to
-  the link reference (``theta_d = q_d``, its derivatives q_d's) and the
-  link angle is taken to be the motor angle (``q_hat = theta``). The
-  super-twisting law runs on top unchanged. Its equivalent control then
-  loses the spring term (``K (theta - q_hat) = 0``), so gravity and the
-  contact force reach it as a perturbation that the integral term w has to
-  build up, and the links settle ``K^-1 (G + J^T f)`` away from q_d.
+  ``sgn`` are not used.
+
+  It has no integral action: whatever the feed-forward gets wrong stays
+  as a static offset held by the proportional term. The payload of the
+  paper's task, which the IDM's model does not have, is such a torque
+  dG(q) = G(q; payload) - G(q): at rest the motors sit ``-dG / Kp`` off
+  theta_d and the links ``-(1/Kp + 1/K) dG`` off q_d. In the ideal 6-s
+  run (compiled engine) the links' mean error from 3 s on was -0.21 mrad
+  on joint 2 and -0.40 mrad on joint 3 (up to 0.22 and 0.49 mrad along
+  the circle), as that formula gives along the path (-0.21 and -0.40
+  mrad on average); the super-twisting controllers' integral w takes it
+  up (fstsmc: -0.014 and -0.023 mrad).
+
+  Its output ``S = e' + w e`` (w the bandwidth, 150 1/s by default, not
+  the super-twisting surface's beta = 60 1/s) goes to the switching block,
+  whose ``sgn`` it does not use, and to the logs; its ``sup |S|`` metric
+  is therefore on a different scale from the sliding controllers'.
+- :func:`rigid_idm` and :func:`rigid_observer` replace the IDM and the
+  observer so that the paper's super-twisting controller (unchanged, with
+  the scenario's sign) runs without any knowledge of the link side: the
+  motors are sent straight to the link reference (``theta_d = q_d``, its
+  derivatives q_d's) and the link angle is taken to be the motor angle
+  (``q_hat = theta``). This is *not* a rigid-model design such as computed
+  torque or PD + G(q), which feed the model's gravity (and M(q) q'') forward.
+  What it drops:
+
+  - the equivalent control's spring term: ``K (theta - q_hat)`` is
+    identically 0, so the law is ``tau = B (-beta e' + q_d'') - lambda
+    |S|^(1/2) sgn - w``;
+  - the IDM's ``K^-1 (M(q_d) q_d'' + C q_d' + G(q_d) + J^T n F_ff)``: no
+    gravity, contact-force or link-inertia torque reaches the motors except
+    through the integral term w, which builds up at most at alpha N m/s.
+
+  The task starts at rest with the springs carrying gravity, ``theta(0) =
+  q0 + K^-1 G(q0)``, while ``theta_d(0) = q0``: S(0) = beta K^-1 G(q0)
+  (0, 2.2e-3, 1.3e-3 rad/s in the paper's task) and w(0) = 0. The motors
+  then get only ``-lambda |S|^(1/2) sgn`` (under 2 N m) instead of the
+  G(q0) that the springs carry (25.9 N m on joint 2), and sag until w has
+  built it up (at least ``|G| / alpha`` = 43 ms on joint 2, as ``|w'| <=
+  alpha``): in the ideal 6-s run the links left q_d by up to 5.1 mrad on
+  joint 2 in the first 0.5 s (fstsmc: 0.19 mrad, on joint 3). Being off
+  the surface is not the cause: fstsmc starts further off it on joint 3
+  (S(0) = -0.020 rad/s, from the IDM's force feed-forward while F(0) =
+  0), but with the load fed forward.
+
+  At rest on the surface (S = 0, sgn = 0, so ``theta = theta_d = q_d``)
+  the torque is ``-w = K (theta - q) = G(q) + J(q)^T f``: the links settle
+  ``K^-1 (G(q) + J(q)^T f)`` short of q_d (K the plant's stiffness,
+  ``q = q_d - K^-1 (G + J^T f)``) and w holds the whole load. In the ideal
+  run that offset averaged 0.036 / 0.059 / 0.367 mrad from 3 s on, within
+  3 urad of the formula evaluated on the run's q and f.
 """
 
 from __future__ import annotations
@@ -106,9 +151,19 @@ class SlidingModeParams(BlockParams):
         super-twisting controller's default.
     gain : float or array_like of 3
         Switching gain k, N m. It must exceed the lumped perturbation
-        torque ``|d|``; the default is several times the largest integral
-        torque ``|w|`` that the super-twisting controller needs in the paper's
-        task (under 2 N m, at the start).
+        torque ``|d|`` to hold the surface. The default 10 N m is about 1.5
+        times the largest integral torque ``|w|`` (the super-twisting
+        controller's estimate of d on the surface) that ``fstsmc`` builds
+        in the ideal 6-s task (compiled engine): 1.26 / 6.51 / 4.87 N m on
+        joints 1 / 2 / 3 within 0.5 s of the payload (2 s), 5.18 N m (joint
+        2) from 2.5 s on, under 1.6 N m before the payload. Part of d, the
+        observer's error term ``K (q - q_hat)``, reaches 7.26 N m after the
+        payload, and 25.9 N m at t = 0 (the observer starts at ``q_hat =
+        theta``; about 1 N m after 5 ms, under 0.1 N m after 10 ms), so k
+        does not dominate d for the first milliseconds. Measured on the
+        same task with the plain sign: k = 4 diverged at t = 3.02 s, k = 7
+        completed. It is not matched to the other controllers by bandwidth
+        or torque.
     motor_inertia, joint_stiffness : float or array_like of 3
         The controller's model of B (kg m^2) and K (N m/rad).
     """
@@ -195,8 +250,11 @@ class MotorPDParams(BlockParams):
 
     The gains follow from the motor error's closed loop ``b e'' + Kd e' +
     (Kp + K) e = 0`` (links on their reference): ``Kp = B w^2`` and ``Kd =
-    2 zeta sqrt((Kp + K) B)``. Each field is a scalar or one value per
-    joint, > 0.
+    2 zeta sqrt((Kp + K) B)``. There is no integral gain: a torque that the
+    feed-forward misses (the payload's gravity dG in the paper's task)
+    leaves the links ``-(1/Kp + 1/K) dG`` off q_d for good (see
+    :mod:`~flexforce.blocks.baselines`). Each field is a scalar or one
+    value per joint, > 0.
 
     Parameters
     ----------
@@ -282,6 +340,12 @@ def motor_pd_output(t, x, u, p):
 def motor_pd(params=None, name="controller", **overrides):
     """Create the motor-side PD controller with elastic-torque feed-forward.
 
+    ``tau = B theta_d'' + K (theta_d - q_d) - Kp e - Kd e'``, no integral
+    action: a torque missing from the feed-forward stays as a static offset
+    (after the paper's payload, -0.21 / -0.40 mrad on joints 2 / 3). The
+    output ``S = e' + w e`` uses the PD's bandwidth w (``pd_bandwidth``,
+    150 1/s by default), not the super-twisting surface's beta.
+
     Parameters
     ----------
     params : MotorPDParams, optional
@@ -314,7 +378,8 @@ def motor_pd(params=None, name="controller", **overrides):
 
 @dataclasses.dataclass(frozen=True)
 class RigidParams(BlockParams):
-    """The rigid-model blocks have no parameters."""
+    """The blocks of :func:`rigid_idm` and :func:`rigid_observer` have no
+    parameters."""
 
     prefix: ClassVar[str] = "rigid_"
 
@@ -339,7 +404,16 @@ def rigid_observer_output(t, x, u, p):
 
 
 def rigid_idm(name="idm"):
-    """Create the IDM of a rigid-joint model: ``theta_d = q_d``.
+    """Create the "IDM" that ignores the joints: ``theta_d = q_d``.
+
+    It drops the IDM's whole spring deflection ``K^-1 (M(q_d) q_d'' + C
+    q_d' + G(q_d) + J^T n F_ff)``: the motors are sent to the link
+    reference, with no gravity, contact-force or link-inertia term. With
+    :func:`rigid_observer` it makes the ``rigid`` controller of ``flexforce
+    compare`` (see :mod:`~flexforce.blocks.baselines`): not a rigid-model
+    design such as computed torque, which would feed G(q) and M(q) q''
+    forward, but the super-twisting law with the link side left to its
+    integral term.
 
     Returns
     -------
@@ -356,7 +430,13 @@ def rigid_idm(name="idm"):
 
 
 def rigid_observer(name="observer"):
-    """Create the link "estimate" of a rigid-joint model: ``q_hat = theta``.
+    """Create the link "estimate" that ignores the joints: ``q_hat = theta``.
+
+    With it the super-twisting controller's spring term ``K (theta -
+    q_hat)`` is identically 0, so its torque has no spring, gravity or
+    contact-force part at all (see :func:`rigid_idm`); at rest the links
+    then sit ``K^-1 (G(q) + J(q)^T f)`` short of q_d, the load held by
+    the integral term w.
 
     Returns
     -------
