@@ -166,9 +166,10 @@ def write_heatmap(table, metric, x=None, y=None, path=None):
 
     On a grid each cell shows the best (smallest) value among the ``ok``
     points of the cell (the other parameters vary within a cell when the
-    sweep has more than two); cells without an ``ok`` point are grey,
-    marked ``u`` (unstable) or ``d`` (diverged). Samples are drawn as
-    points coloured by the metric.
+    sweep has more than two); cells without an ``ok`` point that has the
+    metric are grey, marked by their commonest status: ``u`` (unstable),
+    ``d`` (diverged) or ``o`` (ok, without the metric: a run too short for
+    its window). Samples are drawn as points coloured by the metric.
 
     Parameters
     ----------

@@ -456,8 +456,9 @@ class PointBuilder:
                     f"parameters and choices")
             elif spec.kind == "list" and any(isinstance(v, str)
                                              for v in spec.values):
+                bad = ", ".join(v for v in spec.values if isinstance(v, str))
                 raise FlexforceError(f"--param {spec.text}: {spec.key} "
-                                     f"takes numbers")
+                                     f"takes finite numbers, got {bad}")
             if spec.index is not None:
                 size = np.size(value) if isinstance(value, np.ndarray) else 0
                 if not spec.index < size:
