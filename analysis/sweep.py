@@ -18,7 +18,9 @@ Each point gets a status:
     signal); ``reason`` is the engine's. The metrics are those of the run
     up to the stop, where they can be computed.
 ``unstable``
-    The run finished, but the force is not under control at its end:
+    The run finished, but the arm left the wall after the settling time
+    (:func:`~flexforce.analysis.metrics.contact_lost_at`), or the force is
+    not under control at the end of a judged window:
     ``max |F - F_d|`` over the last :data:`END_WINDOW_S` exceeds
     :data:`UNSTABLE_FORCE_FRACTION` of ``|F_d|`` (at least
     :data:`UNSTABLE_FORCE_FLOOR_N`), or the force error is growing: its
@@ -61,6 +63,7 @@ import numpy as np
 from flexforce.diagrams.hybrid import hybrid_force_position
 
 from .errors import FlexforceError
+from .metrics import contact_lost_at
 from .run import scenario_metrics
 from .sweep_space import PointBuilder, Space
 from .sweep_store import SweepStore, load_sweep
@@ -151,6 +154,10 @@ def classify(result, scenario):
     error = np.asarray(result.signals["F"]).reshape(len(time_)) - desired
     if not np.all(np.isfinite(error)):
         return "unstable", "the force error is not finite"
+    lost = contact_lost_at(result, scenario.task.settling_time)
+    if lost is not None:
+        return "unstable", (f"the arm left the wall: F = 0 N at t = "
+                            f"{lost:.4g} s, after the settling time")
     end = time_[-1]
     windows = _judged_windows(scenario, end)
     judged = [(a, b) for a, b in windows if b - a >= END_WINDOW_S]

@@ -329,6 +329,11 @@ def test_a_run_that_ends_soon_after_the_payload_is_judged_before_it():
     assert classify(quiet, scenario) == (
         "ok", "judged before the payload only: the window after it starts "
         "at 2.5 s, the run ends at 2.3 s")
+    # Leaving the wall between the windows fails the run all the same.
+    bounce = _force_run(lambda t: np.where(abs(t - 2.2) < 0.01, -200.0, 0.5))
+    assert classify(bounce, scenario) == (
+        "unstable", "the arm left the wall: F = 0 N at t = 2.191 s, after "
+        "the settling time")
     # Both windows are judged once the run reaches the later one.
     late = _force_run(lambda t: np.where(t > 2.9, 30.0, 0.5))
     assert "of [2.5, 3] s" in classify(late, scenario)[1]
