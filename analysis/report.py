@@ -12,23 +12,30 @@ from flexforce.blocks.plant import static_motor_angles
 from .metrics import contact_lost_at
 
 __all__ = ["write_report", "ringing", "claim_verdicts", "verdict",
-           "NOT_MEASURED", "CONVERGENCE_CLAIM_S"]
+           "NOT_MEASURED", "CONVERGENCE_CLAIM_S", "RINGING_FLOOR_RAD"]
 
 PAPER_FLEX_MAX_RAD = 3.5e-3
 """The paper's maximum theta - q (section 4)."""
 
 
+RINGING_FLOOR_RAD = 1e-6
+"""Peak to peak of theta - q below which the report sees no ringing: about
+one count of a 65536-count motor encoder through the PUMA 560's gears
+(1.5e-6, 0.9e-6 and 1.8e-6 rad on joints 1 to 3)."""
+
+
 def ringing(result, start, stop):
-    """Undamped link ringing in ``[start, stop)``: frequency and amplitude.
+    """Link ringing in ``[start, stop)``: frequency and amplitude.
 
     Returns
     -------
     dict
         ``frequency_hz`` (dominant frequency of the deflection theta - q
-        above 20 Hz, per joint), ``deflection_pp_rad`` (its peak to peak
-        after removing the slow part) and ``torque_pp_Nm`` (peak to peak of
-        the motor torque's part above 20 Hz), per joint; None when the
-        window is too short.
+        above 20 Hz, per joint: the peak of its Hann-windowed periodogram,
+        which an unwindowed spectrum's leakage can move to a weaker mode),
+        ``deflection_pp_rad`` (its peak to peak after removing the slow
+        part) and ``torque_pp_Nm`` (peak to peak of the motor torque's part
+        above 20 Hz), per joint; None when the window is too short.
     """
     from scipy import signal as sps
     time = result.time
@@ -40,9 +47,8 @@ def ringing(result, start, stop):
     deflection = (result.signals["theta"] - result.signals["q"])[window]
     fast = sps.sosfiltfilt(sos, deflection, axis=0)
     torque = sps.sosfiltfilt(sos, result.signals["tau"][window], axis=0)
-    spectrum = np.abs(np.fft.rfft(fast, axis=0))
-    freqs = np.fft.rfftfreq(len(fast), 1.0 / rate)
-    return {"frequency_hz": freqs[np.argmax(spectrum, axis=0)],
+    freqs, power = sps.periodogram(fast, fs=rate, window="hann", axis=0)
+    return {"frequency_hz": freqs[np.argmax(power, axis=0)],
             "deflection_pp_rad": np.ptp(fast, axis=0),
             "torque_pp_Nm": np.ptp(torque, axis=0)}
 
@@ -150,6 +156,12 @@ def claim_verdicts(scenario, metrics, diverged=False, end=None):
         # right after its last sample shows nothing of the kind.
         convergence = verdict(None, f"{stopped}; its errors cannot be "
                                     f"followed to the end")
+    elif converge == 0.0:
+        # convergence_s is the start: the errors never reached the band's
+        # edge, which says nothing about how fast they would converge.
+        convergence = verdict(None, "the joint errors never reach 1e-3 rad "
+                                    "(the task starts on the path): nothing "
+                                    "to converge from")
     elif converge is not None:
         convergence = verdict(converge < CONVERGENCE_CLAIM_S)
     elif end < CONVERGENCE_CLAIM_S:
@@ -179,6 +191,31 @@ def _empty_notes(scenario, metrics, diverged, end):
             grouped.setdefault(reasons[key], []).append(f"`{key}`")
     return [f"n/a ({', '.join(keys)}): {reason}."
             for reason, keys in grouped.items()]
+
+
+def _ringing_text(ring, damping, start, stop):
+    undamped = not np.any(damping)
+    cause = ("The equivalent control cancels the spring on the motor side, "
+             "so nothing damps the links (design.md section 12). "
+             if undamped else
+             f"The plant's joints are damped (D = {_fmt(damping.tolist())} "
+             f"N m s/rad). ")
+    where = f"Between t_s = {start:g} s and {stop:g} s"
+    swing = ring["deflection_pp_rad"]
+    if np.all(swing < RINGING_FLOOR_RAD):
+        return (cause + f"{where} the deflection theta - q above 20 Hz "
+                f"stays under {RINGING_FLOOR_RAD:g} rad peak to peak "
+                f"({_fmt(swing.tolist(), 'rad')}): no ringing to speak of.")
+    text = (cause + f"{where} the deflection theta - q carries a component "
+            f"at {_fmt(ring['frequency_hz'].tolist(), 'Hz')} of peak to "
+            f"peak {_fmt(swing.tolist(), 'rad')}, and the torque above 20 Hz "
+            f"swings {_fmt(ring['torque_pp_Nm'].tolist(), 'N m')} peak to "
+            f"peak.")
+    if undamped:
+        text += (" It is a property of the paper's scheme: physical joint "
+                 "damping (`plant.joint_damping`) or a slower start "
+                 "(`task.circle.ramp_time`) reduce it.")
+    return text
 
 
 def write_report(path, scenario, result, metrics, figures=()):
@@ -253,6 +290,8 @@ def write_report(path, scenario, result, metrics, figures=()):
         converged = (f"joint errors below 1e-3 rad from t = "
                      f"{_fmt(converge, 's')} until the stop at t = "
                      f"{end:.4g} s")
+    elif converge == 0.0:
+        converged = "joint errors below 1e-3 rad throughout"
     else:
         converged = (f"joint errors below 1e-3 rad for good from t = "
                      f"{_fmt(converge, 's')}")
@@ -302,19 +341,9 @@ def write_report(path, scenario, result, metrics, figures=()):
     stop = end if disturbance is None else min(disturbance, end)
     ring = ringing(result, scenario.task.settling_time, stop)
     if ring is not None:
-        lines += [
-            "## The links' undamped ringing", "",
-            "The equivalent control cancels the spring on the motor side, so "
-            "nothing damps the links (design.md section 12). Between "
-            f"t_s = {scenario.task.settling_time:g} s and "
-            f"{stop:g} s the deflection theta - q carries a component at "
-            f"{_fmt(ring['frequency_hz'].tolist(), 'Hz')} of peak to peak "
-            f"{_fmt(ring['deflection_pp_rad'].tolist(), 'rad')}, and the "
-            f"torque above 20 Hz swings "
-            f"{_fmt(ring['torque_pp_Nm'].tolist(), 'N m')} peak to peak. It "
-            "is a property of the paper's scheme: physical joint damping "
-            "(`plant.joint_damping`) or a slower start (`task.circle."
-            "ramp_time`) reduce it.", ""]
+        lines += ["## The links' ringing", "", _ringing_text(
+            ring, scenario.plant.joint_damping, scenario.task.settling_time,
+            stop), ""]
     if figures:
         lines += ["## Figures", ""]
         for figure in figures:

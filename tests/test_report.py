@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from flexforce.analysis import run as run_module
-from flexforce.analysis.report import write_report
+from flexforce.analysis.report import ringing, write_report
 from flexforce.analysis.results import SimulationResult
 from flexforce.analysis.run import run_scenario, scenario_metrics
 from flexforce.diagrams.scenario import default_scenario
@@ -32,7 +32,7 @@ CLAIMS = {"convergence": "errors converge in under 1 s",
 
 
 def synthetic_result(end, *, joint_error=1e-4, position_error=1e-4,
-                     force_error=0.1, diverged=False):
+                     force_error=0.1, diverged=False, start_error=None):
     """A run of `end` seconds with constant errors (no simulation).
 
     Parameters
@@ -47,14 +47,19 @@ def synthetic_result(end, *, joint_error=1e-4, position_error=1e-4,
         F - F_d, N.
     diverged : bool
         Mark the run as stopped by the engine at `end`.
+    start_error : float, optional
+        q - q_d over the first 0.2 s instead, rad (a start transient).
     """
     time = np.arange(int(round(end * RATE_HZ)) + 1) / RATE_HZ
     count = time.size
     q = np.tile([0.1, -0.4, 0.3], (count, 1))
     contact = np.tile([0.5, 0.0, 0.65], (count, 1))
     desired = np.full(count, 200.0)
+    error = np.full((count, 1), joint_error)
+    if start_error is not None:
+        error[time < 0.2] = start_error
     signals = dict(
-        q=q, q_d=q - joint_error, theta=q + 1e-5, theta_d=q + 1e-5,
+        q=q, q_d=q - error, theta=q + 1e-5, theta_d=q + 1e-5,
         q_hat=q, p=contact + [0.0, position_error, 0.0], p_d=contact,
         F=desired + force_error, F_d=desired,
         tau=np.outer(np.sin(2 * np.pi * 50 * time), [1.0, 2.0, 3.0]),
@@ -109,7 +114,8 @@ def test_a_run_shorter_than_the_settling_time_measures_no_window_claim(
 
 def test_a_run_that_ends_before_the_payload_still_judges_the_tracking(
         tmp_path):
-    report, metrics = report_of(tmp_path, synthetic_result(1.5))
+    report, metrics = report_of(tmp_path, synthetic_result(
+        1.5, start_error=2e-3))
     assert metrics["force_error_rms_N_post"] is None
     verdicts = claim_rows(report)
     assert verdicts["tracking"] == "holds (1 mm)"
@@ -163,7 +169,7 @@ def test_a_measured_failing_claim_still_does_not_hold(tmp_path):
 
 
 def test_a_measured_passing_run_holds(tmp_path):
-    report, _ = report_of(tmp_path, synthetic_result(3.0))
+    report, _ = report_of(tmp_path, synthetic_result(3.0, start_error=2e-3))
     assert claim_rows(report) == {"convergence": "holds",
                                   "tracking": "holds (1 mm)",
                                   "force": "holds (1 N)"}
@@ -179,6 +185,55 @@ def test_a_run_that_leaves_the_wall_says_when(tmp_path):
     report, _ = report_of(tmp_path, result)
     assert ("**The arm left the wall** at t = 2.25 s (F = 0 N after the "
             "settling time of 1 s)") in report
+
+
+def test_errors_that_never_leave_the_band_do_not_confirm_convergence(
+        tmp_path):
+    # The paper's task starts on the path: its largest |q - q_d| is 1.9e-4
+    # rad, so convergence_s = 0 says nothing about converging.
+    report, metrics = report_of(tmp_path, synthetic_result(3.0))
+    assert metrics["convergence_s"] == 0.0
+    assert claim_rows(report)["convergence"] == (
+        "not measured: the joint errors never reach 1e-3 rad (the task "
+        "starts on the path): nothing to converge from")
+    assert "joint errors below 1e-3 rad throughout" in report
+
+
+def _ringing_result(amplitude):
+    """A 2-s run whose deflection rings at 97 Hz on joints 1 and 2; joint 3
+    rings at 97.5 Hz, between two bins of a 1-s spectrum, with a weaker
+    146 Hz mode (0.7 of it) on a bin, as the paper's task's joint 3 does."""
+    result = synthetic_result(2.0)
+    time = result.time
+    fast = amplitude * np.stack([
+        np.sin(2 * np.pi * 97.0 * time), np.sin(2 * np.pi * 97.0 * time),
+        np.sin(2 * np.pi * 97.5 * time)
+        + 0.7 * np.sin(2 * np.pi * 146.0 * time)], axis=1)
+    result.signals["theta"] = result.signals["q"] + 1e-5 + fast
+    return result
+
+
+def test_ringing_finds_the_strongest_mode_between_bins():
+    # Unwindowed, the 97.5 Hz line loses 36 % to leakage and the weaker
+    # 146 Hz line wins; a Hann window loses 15 %.
+    frequency = np.round(ringing(_ringing_result(2e-5), 1.0, 2.0)[
+        "frequency_hz"], 6)
+    assert frequency[:2].tolist() == [97.0, 97.0]
+    assert frequency[2] in (97.0, 98.0)
+
+
+def test_the_ringing_paragraph_says_whether_the_joints_are_damped(tmp_path):
+    report, _ = report_of(tmp_path, _ringing_result(2e-5))
+    assert "nothing damps the links" in report
+    assert "carries a component at [97, 97, 9" in report
+    damped_scenario = SCENARIO.replace(plant=dataclasses.replace(
+        SCENARIO.plant, joint_damping=50.0))
+    damped, _ = report_of(tmp_path, _ringing_result(2e-8), damped_scenario)
+    assert "nothing damps" not in damped
+    assert ("The plant's joints are damped (D = [50, 50, 50] N m s/rad). "
+            "Between t_s = 1 s and 2 s the deflection theta - q above 20 Hz "
+            "stays under 1e-06 rad peak to peak") in damped
+    assert "no ringing to speak of" in damped
 
 
 def test_claim_verdicts_on_metrics_dicts():
