@@ -15,6 +15,7 @@ import time as _time
 import numpy as np
 
 from flexforce.blocks.observer import ObserverParams, observer_initial_state
+from flexforce.blocks.params import check_keys
 from flexforce.blocks.plant import static_motor_angles
 from flexforce.blocks.reference import circle_output
 from flexforce.blocks.robot import BATCH_LOOPS, inverse_kinematics
@@ -73,8 +74,16 @@ def initial_state(diagram, scenario, params=None, outputs=None):
     ndarray, shape (diagram.nstates,)
     """
     params = params or {}
-    blocks = {name: block.updated(params)
-              for name, block in scenario.block_params().items()}
+    # A replacement block's own parameters (a plant of other stiffness, a
+    # circle of other radius) decide the start, not the scenario's.
+    in_diagram = {system.name: getattr(system, "block_params", None)
+                  for system in diagram.syslist}
+    blocks = {}
+    for name, block in scenario.block_params().items():
+        own = in_diagram.get(name)
+        if isinstance(own, type(block)):
+            block = own
+        blocks[name] = block.updated(params)
     plant = blocks["plant"]
     start = circle_output(0.0, np.zeros(0), np.zeros(0),
                           blocks["reference"].pack())[0:3]
@@ -162,8 +171,6 @@ def simulate(diagram, scenario, *, horizon=None, engine=None, params=None,
         return simulate_compiled(diagram, scenario, horizon=horizon,
                                  params=params, initial=initial,
                                  progress=progress)
-    x0 = initial_state(diagram, scenario, params) if initial is None else \
-        np.asarray(initial, dtype=float)
     sampled = [s.name for s in diagram.syslist
                if getattr(s, "sample_period", None)]
     if sampled:
@@ -171,6 +178,16 @@ def simulate(diagram, scenario, *, horizon=None, engine=None, params=None,
             f"engine: python-control cannot hold the sampled blocks "
             f"{', '.join(sampled)} between samples; use the compiled engine "
             f"(engine='compiled', or --engine compiled)")
+    # The compiled engine's checks, so that both engines take the same runs.
+    from .engine import check_horizon
+    check_horizon(horizon, solver.dt)
+    check_keys(params or {}, set(diagram.params).union(
+        *(system.params for system in diagram.syslist)))
+    x0 = initial_state(diagram, scenario, params) if initial is None else \
+        np.asarray(initial, dtype=float)
+    if x0.shape != (diagram.nstates,):
+        raise ValueError(f"initial: must have shape ({diagram.nstates},), "
+                         f"the diagram's states, got {x0.shape}")
     return _simulate_python_control(diagram, scenario, horizon, params, x0,
                                     progress)
 
@@ -294,7 +311,12 @@ def simulate_batch(diagram, scenario, params, *, horizon=None, threads=None):
     """
     solver = scenario.solver
     horizon = scenario.task.horizon if horizon is None else float(horizon)
-    params = [dict(p) for p in params]
+    members = [] if isinstance(params, dict) else list(params)
+    if isinstance(params, dict) or not all(isinstance(p, dict)
+                                           for p in members):
+        raise ValueError(f"params: must be a sequence of dicts, one per "
+                         f"member, got {type(params).__name__}")
+    params = [dict(p) for p in members]
     if not params:
         raise ValueError("params: the batch needs at least one member")
     compiled = compile_for_task(diagram)

@@ -6,20 +6,22 @@ kernels, in turn, take one float vector per block. :class:`BlockParams` links
 the two: a frozen dataclass whose fields are validated once, that exports
 its prefixed keys, rebuilds itself from an updated flat dict, and packs
 itself into the vector layout that its kernels index with constant offsets.
-:func:`signals` names the elements of a vector signal, and
-:func:`whole_steps` checks that a time span fits a fixed step.
+:func:`signals` names the elements of a vector signal, :func:`check_keys`
+refuses a flat key no block has, and :func:`whole_steps` checks that a
+time span fits a fixed step.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from typing import ClassVar
 
 import numpy as np
 
-__all__ = ["BlockParams", "as_vector", "check_choice", "Layout", "signals",
-           "whole_steps"]
+__all__ = ["BlockParams", "as_vector", "check_choice", "check_keys", "Layout",
+           "signals", "whole_steps"]
 
 
 class Layout:
@@ -178,6 +180,29 @@ class BlockParams:
 def signals(name, n=3):
     """Return the names ``name[0]`` ... ``name[n-1]`` of a vector signal."""
     return [f"{name}[{i}]" for i in range(n)]
+
+
+def check_keys(flat, keys):
+    """Refuse a flat params key that no block of a diagram has.
+
+    Parameters
+    ----------
+    flat : dict
+        Flat params, e.g. ``{"stc_alpha": 300.0}``.
+    keys : collection of str
+        The diagram's keys (every block's ``params``).
+
+    Raises
+    ------
+    ValueError
+        Naming the key and the closest accepted ones.
+    """
+    for key in flat:
+        if key not in keys:
+            close = difflib.get_close_matches(key, keys, 3)
+            hint = f"; did you mean {close}?" if close else \
+                f"; the diagram's keys are {sorted(keys)}"
+            raise ValueError(f"params: unknown key {key!r}{hint}")
 
 
 def whole_steps(span, step):

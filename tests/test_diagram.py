@@ -12,7 +12,7 @@ from flexforce.analysis.errors import SimulationDiverged
 from flexforce.analysis.run import run_scenario, scenario_metrics
 from flexforce.analysis.simulate import engine_outputs, initial_state, simulate
 from flexforce.blocks.params import signals
-from flexforce.blocks.plant import static_motor_angles
+from flexforce.blocks.plant import flexible_joint_plant, static_motor_angles
 from flexforce.blocks.robot import gravity, wrist_jacobian
 from flexforce.blocks.super_twisting import super_twisting
 from flexforce.diagrams.hybrid import (WiringError, check_wiring,
@@ -251,6 +251,70 @@ def test_a_sampled_filter_that_would_be_unstable_is_refused():
         hybrid_force_position(digital(500.0, 1000.0))
     hybrid_force_position(digital(500.0, [999.0, 500.0, 100.0]))
     hybrid_force_position(digital(1000.0, 1000.0))
+
+
+def test_the_start_follows_replacement_plant_and_reference():
+    # The same changes through params= start exactly; through replacement
+    # blocks the start used to be built from the scenario's values.
+    from flexforce.blocks.plant import flexible_joint_plant
+    from flexforce.blocks.reference import circle
+    params = SCENARIO.block_params()
+    small = hybrid_force_position(SCENARIO, replace={
+        "reference": circle(params["reference"], radius=0.08)})
+    x0 = initial_state(small, SCENARIO)
+    outputs = dict(zip(small.output_labels, small.output(0.0, x0, [])))
+    contact = [outputs[f"p[{i}]"] - outputs[f"p_d[{i}]"] for i in range(3)]
+    np.testing.assert_allclose(contact, 0.0, atol=1e-12)
+    soft = hybrid_force_position(SCENARIO, replace={
+        "plant": flexible_joint_plant(params["plant"],
+                                      joint_stiffness=1e5)})
+    rates = soft.dynamics(0.0, initial_state(soft, SCENARIO), [])
+    links = [soft.state_labels.index(f"plant_dq[{i}]") for i in range(3)]
+    assert np.abs(rates[links]).max() < 1e-8
+
+
+def test_the_diagram_lists_every_key_its_blocks_take():
+    # python-control users read diagram.params for the tunable keys.
+    from flexforce.blocks.sensors import encoder
+    swapped = hybrid_force_position(SCENARIO, replace={
+        "controller": super_twisting(alpha=300.0)}, add=[])
+    assert swapped.params["stc_alpha"].tolist() == [300.0] * 3
+    assert {"stc_beta", "stc_lambda", "obs_gain"} <= set(swapped.params)
+    quantiser = encoder(resolution=1e-6, name="my_encoder")
+    plant = flexible_joint_plant(SCENARIO.block_params()["plant"])
+    plant.update_names(outputs=["theta_true" + label[5:]
+                                if label.startswith("theta[") else label
+                                for label in plant.output_labels])
+    added = hybrid_force_position(SCENARIO, replace={"plant": plant},
+                                  add=[quantiser])
+    assert set(quantiser.params) <= set(added.params)
+    with pytest.raises(WiringError, match=r"replace\['controller'\]: must "
+                                          r"be a NonlinearIOSystem, got 3"):
+        hybrid_force_position(SCENARIO, replace={"controller": 3})
+
+
+def test_python_control_runs_refuse_what_the_compiled_engine_refuses(
+        diagram):
+    for options, message in (
+            (dict(params={"stc_alpah": 1e6}),
+             r"params: unknown key 'stc_alpah'; did you mean \['stc_alpha'"),
+            (dict(initial=np.zeros(5)),
+             r"initial: must have shape \(32,\), the diagram's states, got "
+             r"\(5,\)"),
+            (dict(horizon=-1.0), r"horizon: must be > 0, got -1.0 s"),
+            (dict(horizon=1.5e-4), r"horizon: 0.00015 s is not a whole "
+                                   r"number of steps solver.dt = 0.0001 s")):
+        with pytest.raises(ValueError, match=message):
+            simulate(diagram, SCENARIO, engine="python-control",
+                     **{"horizon": 0.002, **options})
+
+
+def test_a_batch_takes_a_list_of_dicts_and_says_so():
+    from flexforce.analysis.simulate import simulate_batch
+    with pytest.raises(ValueError, match="params: must be a sequence of "
+                                         "dicts, one per member, got dict"):
+        simulate_batch(hybrid_force_position(SCENARIO), SCENARIO,
+                       {"stc_alpha": 300.0})
 
 
 def test_run_writes_signals_metrics_figures_and_report(tmp_path):

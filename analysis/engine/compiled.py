@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import concurrent.futures
-import difflib
 import importlib
 import numbers
 import sys
@@ -13,7 +12,7 @@ import time
 import numba
 import numpy as np
 
-from flexforce.blocks.params import whole_steps
+from flexforce.blocks.params import check_keys, whole_steps
 
 from .codegen import (REPORT_SIZE, cache_directory, generate_source,
                       import_module_file, load_module)
@@ -172,8 +171,11 @@ def check_horizon(horizon, dt):
     Raises
     ------
     ValueError
-        Naming ``task.horizon`` and ``--horizon``.
+        Naming ``task.horizon`` and ``--horizon``; also for a horizon that
+        is not > 0.
     """
+    if not horizon > 0:
+        raise ValueError(f"horizon: must be > 0, got {horizon!r} s")
     if whole_steps(horizon, dt) is None:
         raise ValueError(f"horizon: {horizon:g} s is not a whole number of "
                          f"steps solver.dt = {dt:g} s (set task.horizon or "
@@ -357,12 +359,7 @@ class CompiledDiagram:
         if len(param_list) == 1:
             param_list = param_list * count
         for flat in param_list:
-            for key in flat:
-                if key not in self._keys:
-                    close = difflib.get_close_matches(key, self._keys, 3)
-                    hint = f"; did you mean {close}?" if close else \
-                        f"; the diagram's keys are {sorted(self._keys)}"
-                    raise ValueError(f"params: unknown key {key!r}{hint}")
+            check_keys(flat, self._keys)
         nx = len(self.state_labels)
         if x0.shape not in ((nx,), (count, nx)):
             raise ValueError(f"x0: must have shape ({nx},) or ({count}, "
