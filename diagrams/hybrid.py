@@ -223,7 +223,7 @@ def _check_sampled_filter(bandwidth, rate):
             f"or a faster rate")
 
 
-def diagram_params(scenario, replace=None):
+def diagram_params(scenario, replace=None, add=()):
     """The diagram's params: the scenario's, but a replacement block's own.
 
     Parameters
@@ -231,18 +231,21 @@ def diagram_params(scenario, replace=None):
     scenario : Scenario
     replace : dict, optional
         Block name to the system that takes its place.
+    add : iterable of NonlinearIOSystem, optional
+        Extra blocks.
 
     Returns
     -------
     dict
-        :meth:`~flexforce.diagrams.scenario.Scenario.flat_params` without
-        the keys the replacement blocks carry in their own ``params``
-        (python-control lets a diagram's params override its blocks').
+        :meth:`~flexforce.diagrams.scenario.Scenario.flat_params`, updated
+        with the ``params`` of the replacement and extra blocks: every key
+        a block of the diagram takes, each at the value the block runs
+        with (python-control lets a diagram's params override its
+        blocks').
     """
     params = scenario.flat_params()
-    for block in (replace or {}).values():
-        for key in getattr(block, "params", {}):
-            params.pop(key, None)
+    for block in [*(replace or {}).values(), *add]:
+        params.update(getattr(block, "params", {}))
     return params
 
 
@@ -288,13 +291,16 @@ def hybrid_force_position(scenario=None, replace=None, add=(),
     """
     scenario = scenario or default_scenario()
     blocks = paper_blocks(scenario)
+    add = list(add)
     for block_name, block in (replace or {}).items():
         if block_name not in blocks:
             raise WiringError(f"replace: no block named {block_name!r}; "
                               f"blocks are {', '.join(blocks)}")
+        if not isinstance(block, ct.InputOutputSystem):
+            raise WiringError(f"replace[{block_name!r}]: must be a "
+                              f"NonlinearIOSystem, got {block!r}")
         blocks[block_name] = block.copy(name=block_name)
-    systems = (list(blocks.values()) + realism_blocks(blocks, scenario)
-               + list(add))
+    systems = list(blocks.values()) + realism_blocks(blocks, scenario) + add
     check_wiring(systems)
     outputs = []
     for system in systems:
@@ -302,5 +308,5 @@ def hybrid_force_position(scenario=None, replace=None, add=(),
                     if label not in outputs]
     diagram = ct.interconnect(systems, inplist=[], outlist=outputs,
                               outputs=outputs, name=name,
-                              params=diagram_params(scenario, replace))
+                              params=diagram_params(scenario, replace, add))
     return diagram
