@@ -403,6 +403,18 @@ def test_undeclared_feedthrough_is_caught():
         compile_diagram(diagram)
 
 
+def test_a_plain_python_kernel_is_named_before_its_source_is_read():
+    plain = KernelSystem(GainParams(), update=None,
+                         output=lambda t, x, u, p: p[0] * u, inputs=["u"],
+                         outputs=["y"], name="plain", feedthrough=True)
+    diagram = ct.interconnect([plain], inplist=["plain.u"], inputs=["u"],
+                              outlist=["plain.y"], outputs=["y"])
+    with pytest.raises(TypeError, match=r"block 'plain': its output kernel "
+                                        r".* is not a numba-compiled "
+                                        r"function"):
+        compile_diagram(diagram)
+
+
 def test_bad_sample_period_and_unknown_params_are_errors(linear):
     _, compiled = linear
     with pytest.raises(ValueError, match="multiple of dt"):

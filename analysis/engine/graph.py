@@ -112,6 +112,11 @@ def blocks_of(system):
         if not sub.isctime():
             raise ValueError(f"block {sub.name!r} has the discrete timebase "
                              f"dt = {sub.dt}; use sample_periods= instead")
+        # Before anything reads the kernels' sources: a plain Python kernel
+        # gets its own message, not an AttributeError.
+        kernel_reference(sub.output_kernel, sub.name, "output")
+        if sub.nstates:
+            kernel_reference(sub.update_kernel, sub.name, "update")
         blocks.append(Block(
             i, sub.name, sub,
             system.state_offset[i], system.state_offset[i] + sub.nstates,
