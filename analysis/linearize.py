@@ -165,8 +165,7 @@ def contact_diagram(scenario, position, treatment=None, force_input=False,
         blocks.update(quasi_linear_blocks(scenario, treatment))
     systems = paper_blocks(scenario)
     for name, block in blocks.items():
-        block.name = name
-        systems[name] = block
+        systems[name] = block.copy(name=name)
     systems = list(systems.values())
     produced = {label for system in systems
                 for label in system.output_labels}

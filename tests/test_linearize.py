@@ -574,3 +574,10 @@ def test_the_command_says_when_the_loop_is_unstable_at_its_gains(
             "1.57 1/s)") in printed
     assert ("unstable at the scenario's gains (Kp = 0.5, Ki = 15): largest "
             "real part 1.57 1/s, joint flexible mode") in printed
+
+
+def test_contact_diagram_leaves_the_blocks_passed_in_alone(scenario, point):
+    from flexforce.blocks.super_twisting import super_twisting
+    mine = super_twisting(name="my_stc")
+    contact_diagram(scenario, point.position, replace={"controller": mine})
+    assert mine.name == "my_stc"
