@@ -20,8 +20,8 @@ from typing import ClassVar
 
 import numpy as np
 
-__all__ = ["BlockParams", "as_vector", "check_choice", "check_keys", "Layout",
-           "signals", "whole_steps"]
+__all__ = ["BlockParams", "as_vector", "as_trailing", "check_choice",
+           "check_keys", "Layout", "signals", "whole_steps"]
 
 
 class Layout:
@@ -180,6 +180,32 @@ class BlockParams:
 def signals(name, n=3):
     """Return the names ``name[0]`` ... ``name[n-1]`` of a vector signal."""
     return [f"{name}[{i}]" for i in range(n)]
+
+
+def as_trailing(name, value, size):
+    """`value` as a float array whose last axis has `size` entries.
+
+    Parameters
+    ----------
+    name : str
+        Named in the error.
+    value : array_like, shape (..., size)
+    size : int
+
+    Returns
+    -------
+    ndarray
+
+    Raises
+    ------
+    ValueError
+        If the last axis is missing or of another length.
+    """
+    array = np.asarray(value, dtype=float)
+    if array.ndim == 0 or array.shape[-1] != size:
+        raise ValueError(f"{name}: must have shape (..., {size}), got shape "
+                         f"{array.shape}")
+    return array
 
 
 def check_keys(flat, keys):

@@ -22,7 +22,7 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .params import BlockParams, Layout, as_vector, signals
+from .params import BlockParams, Layout, as_trailing, as_vector, signals
 from .robot import (GRAVITY, PUMA560, ROBOT_VECTOR_SIZE, RobotModel,
                     forward_dynamics_pose, wrist_velocity_pose)
 
@@ -188,7 +188,7 @@ def plant_energy(t, x, params=None):
     """
     from .robot import gravity, mass_matrix
     params = PlantParams() if params is None else params
-    x = np.asarray(x, dtype=float)
+    x = as_trailing("x", x, 12)
     q, dq, theta, dtheta = (x[..., 3 * i:3 * i + 3] for i in range(4))
     payload = params.payload_mass if t >= params.payload_time else 0.0
     kinetic = 0.5 * np.einsum("...i,...ij,...j->...", dq,
@@ -218,10 +218,10 @@ def static_motor_angles(q, force=(0.0, 0.0, 0.0), params=None):
     """
     from .robot import gravity, wrist_jacobian
     params = PlantParams() if params is None else params
-    q = np.asarray(q, dtype=float)
+    q = as_trailing("q", q, 3)
     torque = gravity(q, params.robot, 0.0, params.gravity) + np.einsum(
         "...ji,...j->...i", wrist_jacobian(q, params.robot),
-        np.asarray(force, dtype=float))
+        as_trailing("force", force, 3))
     return q + torque / params.joint_stiffness
 
 

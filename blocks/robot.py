@@ -30,7 +30,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .params import as_vector
+from .params import as_trailing, as_vector
 
 __all__ = [
     "RobotModel", "PUMA560", "GRAVITY", "ROBOT_VECTOR_SIZE",
@@ -858,11 +858,7 @@ def _robot_vector(robot):
 
 
 def _joint_array(name, value):
-    array = np.asarray(value, dtype=float)
-    if array.ndim == 0 or array.shape[-1] != 3:
-        raise ValueError(
-            f"{name}: must have shape (..., 3), got shape {array.shape}")
-    return array
+    return as_trailing(name, value, 3)
 
 
 def _flatten(*arrays):

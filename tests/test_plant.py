@@ -353,3 +353,13 @@ def test_free_response_finds_the_joint_modes():
         MOTOR_INERTIA) / (2 * np.pi)
     for found in response["frequencies_hz"]:
         assert np.min(np.abs(modes_hz - found)) <= 0.5 / horizon
+
+
+def test_the_numpy_helpers_name_a_wrong_shape():
+    from flexforce.blocks.plant import plant_energy, static_motor_angles
+    with pytest.raises(ValueError, match=r"force: must have shape \(\.\.\., "
+                                         r"3\), got shape \(2,\)"):
+        static_motor_angles(np.zeros((4, 3)), force=[200.0, 0.0])
+    with pytest.raises(ValueError, match=r"x: must have shape \(\.\.\., 12\)"
+                                         r", got shape \(11,\)"):
+        plant_energy(0.0, np.zeros(11))
