@@ -263,8 +263,8 @@ def hybrid_force_position(scenario=None, replace=None, add=(),
         A copy of it does, named as the replaced block (and, with the
         scenario's realism settings, with signals renamed and a sample
         period set), so the block passed in can serve several diagrams.
-        Its own params keep their values: the scenario's values of the
-        same keys are left out of the diagram's params, so
+        Its own params keep their values: they take the place of the
+        scenario's values of the same keys in the diagram's params, so
         ``super_twisting(alpha=300)`` runs with alpha = 300.
     add : iterable of NonlinearIOSystem, optional
         Extra blocks (e.g. a sensor model of your own; the scenario's
