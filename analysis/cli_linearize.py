@@ -220,7 +220,7 @@ def linear_analysis(scenario, out, phase=None, treatment=None, grid=10,
     summary["force_loop"] = {
         "margins": loop.margins, "limits": pi_limits(loop),
         "open_loop_unstable_poles": [
-            _complex(pole) for pole in np.linalg.eigvals(loop.plant.A)
+            _complex(pole) for pole in loop.plant.poles()
             if not is_stable([pole])],
         "kp": loop.kp, "ki": loop.ki,
         "plant_dc_gain_N_per_m": float(np.real(ct.dcgain(loop.plant)))}

@@ -493,14 +493,12 @@ def compare(scenario=None, controllers=DEFAULT_CONTROLLERS,
                         ("conditions", conditions)):
         if not names:
             raise ValueError(f"{name}: needs at least one name, got none")
-    if horizon is not None and not (math.isfinite(horizon) and horizon > 0):
-        raise ValueError(f"horizon: must be a finite number > 0, got "
-                         f"{horizon!r}")
+    # Both engines refuse the same horizons (simulate); refused here, a
+    # bad one fails before any run rather than in every run.
+    from .engine import check_horizon
+    check_horizon(scenario.task.horizon if horizon is None else horizon,
+                  scenario.solver.dt)
     engine = engine or default_engine()
-    if engine == "compiled":
-        from .engine import check_horizon
-        check_horizon(scenario.task.horizon if horizon is None else horizon,
-                      scenario.solver.dt)
     for condition in conditions:
         apply_condition(scenario, condition)
     out_dir = Path(out_dir)

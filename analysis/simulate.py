@@ -179,10 +179,9 @@ def simulate(diagram, scenario, *, horizon=None, engine=None, params=None,
             f"{', '.join(sampled)} between samples; use the compiled engine "
             f"(engine='compiled', or --engine compiled)")
     # The compiled engine's checks, so that both engines take the same runs.
-    from .engine import check_horizon
+    from .engine import check_horizon, diagram_keys
     check_horizon(horizon, solver.dt)
-    check_keys(params or {}, set(diagram.params).union(
-        *(system.params for system in diagram.syslist)))
+    check_keys(params or {}, diagram_keys(diagram))
     x0 = initial_state(diagram, scenario, params) if initial is None else \
         np.asarray(initial, dtype=float)
     if x0.shape != (diagram.nstates,):

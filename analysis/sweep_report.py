@@ -494,15 +494,12 @@ def summary_lines(table):
     for status, reason in zip(table.status, table.raw["reason"]):
         if reason:
             groups[status, _NUMBER.sub("#", reason)].append(reason)
-    unjudged = sorted(((key, found) for key, found in groups.items()
-                       if key[0] == "ok"), key=lambda item: -len(item[1]))
-    for _, found in unjudged:
-        lines.append(f"  {len(found)} of the ok points: {found[0]}"
-                     + (" (or similar)" if len(set(found)) > 1 else ""))
-    failed = sorted(((key, found) for key, found in groups.items()
-                     if key[0] != "ok"), key=lambda item: -len(item[1]))
-    for (status, _), found in failed[:3]:
-        lines.append(f"  {len(found)} {status}: {found[0]}"
+    ranked = sorted(groups.items(), key=lambda item: -len(item[1]))
+    unjudged = [item for item in ranked if item[0][0] == "ok"]
+    failed = [item for item in ranked if item[0][0] != "ok"][:3]
+    for (status, _), found in unjudged + failed:
+        what = "of the ok points" if status == "ok" else status
+        lines.append(f"  {len(found)} {what}: {found[0]}"
                      + (" (or similar)" if len(set(found)) > 1 else ""))
     for reason, keys in _empty_metrics(table):
         # A heatmap or a condition on these would show nothing: say so and

@@ -104,6 +104,7 @@ import importlib
 _PUBLIC = {"compile_diagram": "compiled", "simulate": "compiled",
            "simulate_compiled": "compiled", "run_compiled": "compiled",
            "CompiledDiagram": "compiled", "check_horizon": "compiled",
+           "diagram_keys": "compiled",
            "DEFAULT_DT": "compiled", "DEFAULT_STATE_BOUND": "compiled",
            "SimulationResult": "results", "StabilityReport": "stability",
            "cache_directory": "codegen"}

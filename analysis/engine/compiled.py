@@ -160,6 +160,12 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None,
                         params=params, progress=progress)
 
 
+def diagram_keys(system):
+    """Every flat params key of an interconnected system: its own and its
+    blocks'."""
+    return set(system.params).union(*(sub.params for sub in system.syslist))
+
+
 def check_horizon(horizon, dt):
     """Refuse a task's horizon that is not a whole number of steps.
 
@@ -298,9 +304,7 @@ class CompiledDiagram:
              for label in b.system.output_labels]
             + [f"{b.name}.{label}" for b in blocks
                for label in b.system.input_labels])
-        self._keys = set(system.params)
-        for b in blocks:
-            self._keys.update(b.system.params)
+        self._keys = diagram_keys(system)
         self._blocks = blocks
         self._block_names = [b.name for b in blocks]
         self._input_map = np.array(system.input_map, dtype=float)
