@@ -17,6 +17,7 @@ import functools
 import subprocess
 import sys
 import textwrap
+import types
 from pathlib import Path
 from typing import ClassVar
 
@@ -412,6 +413,27 @@ def test_a_plain_python_kernel_is_named_before_its_source_is_read():
     with pytest.raises(TypeError, match=r"block 'plain': its output kernel "
                                         r".* is not a numba-compiled "
                                         r"function"):
+        compile_diagram(diagram)
+
+
+def test_a_kernel_without_a_source_file_is_refused(monkeypatch):
+    # As python -c, exec() or a notebook cell define it: importable, but
+    # with no file whose digest would tell a changed kernel from the old.
+    module = types.ModuleType("kernels_from_exec")
+    monkeypatch.setitem(sys.modules, module.__name__, module)
+    exec(compile("from numba import njit\n"
+                 "@njit\n"
+                 "def output(t, x, u, p):\n"
+                 "    return p[0] * u\n", "<string>", "exec"),
+         module.__dict__)
+    block = KernelSystem(GainParams(), update=None, output=module.output,
+                         inputs=["u"], outputs=["y"], name="cell",
+                         feedthrough=True)
+    diagram = ct.interconnect([block], inplist=["cell.u"], inputs=["u"],
+                              outlist=["cell.y"], outputs=["y"])
+    with pytest.raises(TypeError, match=r"block 'cell': its output kernel "
+                                        r"output is defined in '<string>', "
+                                        r"not in a source file"):
         compile_diagram(diagram)
 
 

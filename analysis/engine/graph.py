@@ -47,6 +47,14 @@ def kernel_reference(kernel, block, role):
             f"block {block!r}: its {role} kernel {qualname} must be a "
             f"module-level function importable as {module}.{qualname}, so "
             f"that generated code can import it")
+    source = inspect.getsourcefile(function)
+    if source is None or not Path(source).is_file():
+        # exec(), python -c and notebook cells: no file to import from or
+        # to hash, so a changed kernel could not be told from the old one.
+        raise TypeError(
+            f"block {block!r}: its {role} kernel {qualname} is defined in "
+            f"{function.__code__.co_filename!r}, not in a source file; put "
+            f"it in a .py module on sys.path")
     return module, qualname
 
 
