@@ -99,6 +99,9 @@ def paper_blocks(scenario=None):
 def check_wiring(blocks):
     """Check that every input of every block has exactly one source.
 
+    And that no two blocks take the same params key: the diagram's params
+    are one flat dict, so one value would silently serve both.
+
     Parameters
     ----------
     blocks : iterable of NonlinearIOSystem
@@ -106,7 +109,8 @@ def check_wiring(blocks):
     Raises
     ------
     WiringError
-        Naming each input that matches no output, or more than one.
+        Naming each input that matches no output, or more than one, and
+        each params key that several blocks take.
     """
     blocks = list(blocks)
     names = [b.name for b in blocks]
@@ -128,6 +132,13 @@ def check_wiring(blocks):
             elif len(found) > 1:
                 problems.append(f"input '{block.name}.{label}' has several "
                                 f"sources: {', '.join(found)}")
+    owners = {}
+    for block in blocks:
+        for key in getattr(block, "params", None) or {}:
+            owners.setdefault(key, []).append(block.name)
+    problems += [f"params key {key!r} is taken by several blocks: "
+                 f"{', '.join(names)} (give one of them another prefix)"
+                 for key, names in owners.items() if len(names) > 1]
     if problems:
         raise WiringError("; ".join(problems))
 

@@ -75,6 +75,17 @@ def test_two_sources_for_one_input_are_an_error():
         check_wiring(list(blocks.values()) + [echo])
 
 
+def test_a_params_key_of_two_blocks_is_an_error():
+    # An added block whose prefix is the force PI's: one flat params dict
+    # would run both with the one value.
+    key = next(iter(paper_blocks(SCENARIO)["force"].params))
+    clash = ct.nlsys(None, lambda t, x, u, p: u, inputs=["F"],
+                     outputs=["F_probe"], name="probe", params={key: 1.0})
+    with pytest.raises(WiringError, match=rf"params key '{key}' is taken by "
+                                          rf"several blocks: force, probe"):
+        hybrid_force_position(SCENARIO, add=[clash])
+
+
 def test_initial_state_from_engine_outputs_matches_python_control(diagram):
     params = {"stc_beta": 55.0}
     compiled = compile_diagram(diagram, announce=False)
