@@ -166,6 +166,10 @@ def simulate(diagram, scenario, *, horizon=None, engine=None, params=None,
     if engine not in ("compiled", "python-control"):
         raise ValueError(f"engine: must be 'compiled' or 'python-control', "
                          f"got {engine!r}")
+    if params is not None and not isinstance(params, dict):
+        raise ValueError(f"params: must be one flat params dict, got "
+                         f"{type(params).__name__}; simulate_batch runs a "
+                         f"sequence of them")
     if engine == "compiled":
         from .engine import simulate_compiled
         return simulate_compiled(diagram, scenario, horizon=horizon,

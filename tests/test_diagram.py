@@ -326,6 +326,13 @@ def test_a_batch_takes_a_list_of_dicts_and_says_so():
                                          "dicts, one per member, got dict"):
         simulate_batch(hybrid_force_position(SCENARIO), SCENARIO,
                        {"stc_alpha": 300.0})
+    for engine in ("compiled", "python-control"):
+        with pytest.raises(ValueError, match="params: must be one flat "
+                                             "params dict, got list; "
+                                             "simulate_batch runs"):
+            simulate(hybrid_force_position(SCENARIO), SCENARIO,
+                     horizon=0.002, engine=engine,
+                     params=[{"stc_alpha": 300.0}])
 
 
 def test_run_writes_signals_metrics_figures_and_report(tmp_path):
