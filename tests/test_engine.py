@@ -208,6 +208,13 @@ def gain_output(t, x, u, p):
     return p[0] * u
 
 
+@njit(cache=True)
+def truncating_output(t, x, u, p):
+    y = np.zeros(1, dtype=np.int64)
+    y[0] = p[0] * u[0]
+    return y
+
+
 @dataclasses.dataclass(frozen=True)
 class NoParams(BlockParams):
     prefix: ClassVar[str] = "none_"
@@ -413,6 +420,18 @@ def test_a_plain_python_kernel_is_named_before_its_source_is_read():
     with pytest.raises(TypeError, match=r"block 'plain': its output kernel "
                                         r".* is not a numba-compiled "
                                         r"function"):
+        compile_diagram(diagram)
+
+
+def test_a_kernel_returning_integers_is_refused():
+    block = KernelSystem(GainParams(), update=None, output=truncating_output,
+                         inputs=["u"], outputs=["y"], name="ints",
+                         feedthrough=True)
+    diagram = ct.interconnect([block], inplist=["ints.u"], inputs=["u"],
+                              outlist=["ints.y"], outputs=["y"])
+    with pytest.raises(ValueError, match=r"block 'ints': its output kernel "
+                                         r"returns dtype int64; kernels "
+                                         r"return float64 arrays"):
         compile_diagram(diagram)
 
 

@@ -222,6 +222,14 @@ def csr(matrix):
             np.ascontiguousarray(matrix[rows, cols], dtype=float))
 
 
+def _check_float(block, role, value):
+    # An integer array truncates what the kernel stores in it.
+    if value.dtype != np.float64:
+        raise ValueError(
+            f"block {block.name!r}: its {role} kernel returns dtype "
+            f"{value.dtype}; kernels return float64 arrays")
+
+
 def check_block(block):
     """Kernel output sizes and the absence of undeclared feedthrough."""
     sub = block.system
@@ -233,12 +241,14 @@ def check_block(block):
         raise ValueError(
             f"block {block.name!r}: its output kernel returns shape "
             f"{y.shape}, the block declares {sub.noutputs} outputs")
+    _check_float(block, "output", y)
     if sub.nstates:
         dx = np.asarray(sub.update_kernel(0.0, x, u, packed))
         if dx.shape != (sub.nstates,):
             raise ValueError(
                 f"block {block.name!r}: its update kernel returns shape "
                 f"{dx.shape}, the block declares {sub.nstates} states")
+        _check_float(block, "update", dx)
     if not sub.feedthrough and sub.ninputs:
         probe = np.linspace(0.3, 0.7, sub.ninputs)
         moved = np.asarray(sub.output_kernel(0.0, x, probe, packed))
