@@ -323,8 +323,14 @@ def simulate_batch(diagram, scenario, params, *, horizon=None, threads=None):
     if not params:
         raise ValueError("params: the batch needs at least one member")
     compiled = compile_for_task(diagram)
-    x0 = np.array([initial_state(diagram, scenario, p,
-                                 engine_outputs(compiled)) for p in params])
+    starts = []
+    for index, member in enumerate(params):
+        try:
+            starts.append(initial_state(diagram, scenario, member,
+                                        engine_outputs(compiled)))
+        except ValueError as error:
+            raise ValueError(f"params[{index}]: {error}") from None
+    x0 = np.array(starts)
     batch = compiled.simulate(
         horizon, dt=solver.dt, x0=x0, params=params,
         log_every=_steps_per_log(solver), state_bound=DIVERGENCE_BOUND,

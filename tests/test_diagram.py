@@ -326,6 +326,11 @@ def test_a_batch_takes_a_list_of_dicts_and_says_so():
                                          "dicts, one per member, got dict"):
         simulate_batch(hybrid_force_position(SCENARIO), SCENARIO,
                        {"stc_alpha": 300.0})
+    with pytest.raises(ValueError, match=r"params\[1\]: stc_alpha: must be "
+                                         r"> 0, got -1.0"):
+        simulate_batch(hybrid_force_position(SCENARIO), SCENARIO,
+                       [{"stc_alpha": 300.0}, {"stc_alpha": -1.0}],
+                       horizon=0.002)
     for engine in ("compiled", "python-control"):
         with pytest.raises(ValueError, match="params: must be one flat "
                                              "params dict, got list; "

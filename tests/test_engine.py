@@ -469,6 +469,8 @@ def test_bad_sample_period_and_unknown_params_are_errors(linear):
     with pytest.raises(ValueError, match="unknown key 'gain_kk'; did you "
                                          "mean \\['gain_k'"):
         compiled.simulate(0.01, dt=1e-3, params={"gain_kk": 1.0})
+    with pytest.raises(ValueError, match=r"params\[1\]: "):
+        compiled.simulate(0.01, dt=1e-3, params=[{}, {"gain_k": "x"}])
 
 
 # --------------------------------------------------------------------------

@@ -325,8 +325,14 @@ class CompiledDiagram:
         """
         packed = []
         for _, params, base, _ in self._block_settings():
-            rows = [params.updated({**base, **flat}).pack()
-                    for flat in members]
+            rows = []
+            for index, flat in enumerate(members):
+                try:
+                    rows.append(params.updated({**base, **flat}).pack())
+                except ValueError as error:
+                    if len(members) == 1:
+                        raise
+                    raise ValueError(f"params[{index}]: {error}") from None
             packed.append(np.ascontiguousarray(np.array(rows, dtype=float)))
         return tuple(packed)
 
