@@ -4,11 +4,13 @@ The Python source of one fixed-step loop per diagram (RK4 or forward
 Euler, chosen per run), calling the blocks' own compiled kernels in the
 order of :mod:`.graph`, is written under a name derived from a hash of its
 text into :func:`cache_directory`, so that numba's ``cache=True`` keeps its
-machine code between processes.
+machine code between processes. A file there that no longer holds its text
+(truncated, edited) is written again.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.util
 import os
@@ -345,29 +347,56 @@ _MODULES = {}
 def load_module(source, cache_dir, announce, check):
     """Write `source` under its hash in `cache_dir` and import it.
 
-    `check` runs before a source is written the first time; the hash
-    covers everything it checks, so a cached source has passed it.
+    `check` runs before a source is written; the hash covers everything it
+    checks, so a cached source has passed it. A file of that name that does
+    not hold `source` (truncated, edited) is written again.
     """
-    digest = hashlib.sha256(source.encode()).hexdigest()[:20]
+    data = source.encode()
+    digest = hashlib.sha256(data).hexdigest()[:20]
     if digest in _MODULES:
         return _MODULES[digest], True
     cache_dir = Path(cache_dir)
-    cache_dir.mkdir(parents=True, exist_ok=True)
     path = cache_dir / f"diagram_{digest}.py"
-    seen = path.exists()
-    if not seen and announce:
-        # Before the check, which compiles every kernel that is not cached.
-        print(f"flexforce engine: compiling the diagram (first use; 20 s "
-              f"to a minute, depending on the machine and its load; later "
-              f"runs load it from {cache_dir})", file=sys.stderr, flush=True)
-    if not seen:
+    # A file that holds the source is left alone: numba's cache index
+    # keys on its timestamp.
+    if not _holds(path, data):
+        if announce:
+            # Before the check, which compiles every kernel that is not
+            # cached.
+            print(f"flexforce engine: compiling the diagram (first use; 20 "
+                  f"s to a minute, depending on the machine and its load; "
+                  f"later runs load it from {cache_dir})", file=sys.stderr,
+                  flush=True)
+        if path.exists():
+            print(f"flexforce engine: {path} does not hold its source "
+                  f"(damaged or edited); writing it again", file=sys.stderr,
+                  flush=True)
         check()
-        # Written once and never touched again: numba's cache index keys
-        # on the file's timestamp.
-        partial = path.with_suffix(f".{os.getpid()}.tmp")
-        partial.write_text(source)
-        os.replace(partial, path)
+        _write_atomically(path, data)
     return import_module_file(path), False
+
+
+def _holds(path, data):
+    """Whether the file at `path` holds exactly `data`."""
+    try:
+        return path.read_bytes() == data
+    except OSError:           # missing, most often; unreadable is no better
+        return False
+
+
+def _write_atomically(path, data):
+    """Replace `path` by a file of `data`, never leaving part of it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(f".{os.getpid()}.tmp")
+    partial.write_bytes(data)
+    os.replace(partial, path)
+    # Python checks a .pyc by the source's size and whole-second mtime, so
+    # one of a same-sized edit written within that second would pass for
+    # this file. (numba's cache index keys on the exact timestamp: the new
+    # file misses it and compiles afresh.)
+    with contextlib.suppress(OSError):
+        Path(importlib.util.cache_from_source(str(path))).unlink(
+            missing_ok=True)
 
 
 def import_module_file(path):
@@ -376,7 +405,8 @@ def import_module_file(path):
     Raises
     ------
     FileNotFoundError
-        If the file is gone (the cache was cleared).
+        If the file is gone (the cache was cleared) or does not hash to its
+        name (damaged or edited): compiling the diagram writes it again.
     """
     path = Path(path)
     digest = path.stem.removeprefix("diagram_")
@@ -384,6 +414,10 @@ def import_module_file(path):
         return _MODULES[digest]
     if not path.is_file():
         raise FileNotFoundError(f"the engine's cache has no {path}")
+    if hashlib.sha256(path.read_bytes()).hexdigest()[:20] != digest:
+        raise FileNotFoundError(
+            f"the engine's cache has a damaged {path} (it does not hash to "
+            f"its name); compiling the diagram again writes it anew")
     name = f"flexforce_engine_{digest}"
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
@@ -391,4 +425,3 @@ def import_module_file(path):
     spec.loader.exec_module(module)
     _MODULES[digest] = module
     return module
-

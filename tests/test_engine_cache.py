@@ -1,0 +1,85 @@
+"""The engine's cache of generated sources (analysis.engine.codegen)."""
+
+import hashlib
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+from flexforce.analysis.engine import codegen
+
+# Small enough to compile in a moment; cached by numba like a diagram's loop.
+SOURCE = '''\
+from numba import njit
+
+
+@njit(cache=True)
+def sixth(dt):
+    return dt / 6.0
+'''
+
+
+@pytest.fixture(autouse=True)
+def new_process(monkeypatch):
+    """Nothing imported yet, as in a new process; bytecode written, as
+    without PYTHONDONTWRITEBYTECODE."""
+    forget(monkeypatch)
+    monkeypatch.setattr(sys, "dont_write_bytecode", False)
+
+
+def cached_file(cache_dir):
+    digest = hashlib.sha256(SOURCE.encode()).hexdigest()[:20]
+    return cache_dir / f"diagram_{digest}.py"
+
+
+def forget(monkeypatch):
+    """What this process imported, as if it were a new one."""
+    monkeypatch.setattr(codegen, "_MODULES", {})
+
+
+def load(cache_dir, monkeypatch):
+    """`SOURCE` loaded through the cache, in a new process; whether the
+    check ran (the source was written)."""
+    forget(monkeypatch)
+    checked = []
+    module, _ = codegen.load_module(SOURCE, cache_dir, False,
+                                    lambda: checked.append(True))
+    return module, bool(checked)
+
+
+def test_a_truncated_source_is_written_again(tmp_path, monkeypatch,
+                                             capsys):
+    module, checked = load(tmp_path, monkeypatch)
+    assert checked and module.sixth(1.0) == 1.0 / 6.0
+    path = cached_file(tmp_path)
+    path.write_bytes(SOURCE.encode()[:40])
+    forget(monkeypatch)
+    with pytest.raises(FileNotFoundError, match="damaged"):
+        codegen.import_module_file(path)
+    module, checked = load(tmp_path, monkeypatch)
+    assert checked and module.sixth(1.0) == 1.0 / 6.0
+    assert path.read_text() == SOURCE
+    assert "does not hold its source" in capsys.readouterr().err
+    assert load(tmp_path, monkeypatch)[1] is False   # now it is cached
+
+
+def test_an_edited_source_is_written_again_and_its_code_not_run(
+        tmp_path, monkeypatch):
+    load(tmp_path, monkeypatch)
+    path = cached_file(tmp_path)
+    path.write_text(SOURCE.replace("6.0", "5.0"))    # valid, same size
+    forget(monkeypatch)
+    with pytest.raises(FileNotFoundError, match="damaged"):
+        codegen.import_module_file(path)
+    # What a run before the check did, a second after the edit: import the
+    # edited file, which left its bytecode and numba's machine code in the
+    # caches.
+    Path(importlib.util.cache_from_source(str(path))).unlink()
+    spec = importlib.util.spec_from_file_location("edited_diagram", path)
+    edited = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(edited)
+    assert edited.sixth(1.0) == 0.2
+    module, checked = load(tmp_path, monkeypatch)
+    assert checked and module.sixth(1.0) == 1.0 / 6.0
+    assert path.read_text() == SOURCE
