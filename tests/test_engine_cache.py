@@ -1,9 +1,11 @@
 """The engine's cache of generated sources (analysis.engine.codegen)."""
 
+import errno
 import hashlib
 import importlib.util
+import os
+import pathlib
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -75,7 +77,7 @@ def test_an_edited_source_is_written_again_and_its_code_not_run(
     # What a run before the check did, a second after the edit: import the
     # edited file, which left its bytecode and numba's machine code in the
     # caches.
-    Path(importlib.util.cache_from_source(str(path))).unlink()
+    pathlib.Path(importlib.util.cache_from_source(str(path))).unlink()
     spec = importlib.util.spec_from_file_location("edited_diagram", path)
     edited = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(edited)
@@ -83,3 +85,44 @@ def test_an_edited_source_is_written_again_and_its_code_not_run(
     module, checked = load(tmp_path, monkeypatch)
     assert checked and module.sixth(1.0) == 1.0 / 6.0
     assert path.read_text() == SOURCE
+
+
+def no_space(write, path, data):
+    """Path.write_bytes on a full disk: part of the data, then ENOSPC."""
+    write(path, data[:len(data) // 2])
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def denied(replace, source, target):
+    """os.replace in a directory that cannot be written."""
+    raise PermissionError(errno.EACCES, "Permission denied", str(target))
+
+
+# What fails, the argument that names the file written, how it fails.
+FAILURES = {"full disk": (pathlib.Path, "write_bytes", 0, no_space),
+            "read-only": (os, "replace", 1, denied)}
+
+
+@pytest.mark.parametrize("failure", FAILURES)
+def test_an_unwritable_cache_compiles_in_a_temporary_directory(
+        failure, tmp_path, monkeypatch, capsys):
+    owner, name, written, fail = FAILURES[failure]
+    real = getattr(owner, name)
+    cache_dir = tmp_path / "engine"
+
+    def failing(*args):
+        if pathlib.Path(args[written]).parent == cache_dir:
+            return fail(real, *args)
+        return real(*args)
+
+    monkeypatch.setattr(owner, name, failing)
+    monkeypatch.setattr(codegen, "_TEMPORARY", [], raising=False)
+    module, checked = load(cache_dir, monkeypatch)
+    assert checked and module.sixth(1.0) == 1.0 / 6.0
+    [fallback] = codegen._TEMPORARY
+    assert pathlib.Path(module.__file__).parent == fallback
+    warning = capsys.readouterr().err
+    assert f"cannot write the engine's cache {cache_dir}" in warning
+    assert "FLEXFORCE_CACHE_DIR" in warning
+    assert list(cache_dir.iterdir()) == []           # no partial file left
+    assert not list(fallback.glob("*.tmp"))

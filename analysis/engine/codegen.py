@@ -10,12 +10,15 @@ machine code between processes. A file there that no longer holds its text
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import hashlib
 import importlib.util
 import os
 import platform
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import numba
@@ -342,6 +345,7 @@ def generate_source(system, blocks, groups, digests):
 
 
 _MODULES = {}
+_TEMPORARY = []   # this process's stand-in for an unwritable cache
 
 
 def load_module(source, cache_dir, announce, check):
@@ -349,7 +353,9 @@ def load_module(source, cache_dir, announce, check):
 
     `check` runs before a source is written; the hash covers everything it
     checks, so a cached source has passed it. A file of that name that does
-    not hold `source` (truncated, edited) is written again.
+    not hold `source` (truncated, edited) is written again. If `cache_dir`
+    cannot be written, the source goes to a temporary directory of this
+    process, with a warning, and its machine code is not kept.
     """
     data = source.encode()
     digest = hashlib.sha256(data).hexdigest()[:20]
@@ -372,7 +378,7 @@ def load_module(source, cache_dir, announce, check):
                   f"(damaged or edited); writing it again", file=sys.stderr,
                   flush=True)
         check()
-        _write_atomically(path, data)
+        path = _write_source(path, data)
     return import_module_file(path), False
 
 
@@ -384,12 +390,33 @@ def _holds(path, data):
         return False
 
 
+def _write_source(path, data):
+    """Write `data` to `path`, or to a temporary directory if `path`'s
+    cannot be written; return where it went."""
+    try:
+        _write_atomically(path, data)
+        return path
+    except OSError as error:
+        fallback = _temporary_directory() / path.name
+        print(f"flexforce: warning: cannot write the engine's cache "
+              f"{path.parent} ({error.strerror or error}); compiling in "
+              f"{fallback.parent} for this process only (set "
+              f"FLEXFORCE_CACHE_DIR to a writable directory to keep the "
+              f"machine code)", file=sys.stderr, flush=True)
+        _write_atomically(fallback, data)
+        return fallback
+
+
 def _write_atomically(path, data):
     """Replace `path` by a file of `data`, never leaving part of it."""
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_suffix(f".{os.getpid()}.tmp")
-    partial.write_bytes(data)
-    os.replace(partial, path)
+    try:
+        partial.write_bytes(data)
+        os.replace(partial, path)
+    finally:
+        with contextlib.suppress(OSError):
+            partial.unlink(missing_ok=True)
     # Python checks a .pyc by the source's size and whole-second mtime, so
     # one of a same-sized edit written within that second would pass for
     # this file. (numba's cache index keys on the exact timestamp: the new
@@ -397,6 +424,16 @@ def _write_atomically(path, data):
     with contextlib.suppress(OSError):
         Path(importlib.util.cache_from_source(str(path))).unlink(
             missing_ok=True)
+
+
+def _temporary_directory():
+    """This process's directory for sources the cache could not take,
+    made on first use and removed at exit."""
+    if not _TEMPORARY:
+        directory = Path(tempfile.mkdtemp(prefix="flexforce-engine-"))
+        atexit.register(shutil.rmtree, directory, ignore_errors=True)
+        _TEMPORARY.append(directory)
+    return _TEMPORARY[0]
 
 
 def import_module_file(path):
