@@ -18,7 +18,8 @@ which changes neither the diagram nor the start), the source of every
 flexforce module and the versions of Python, numpy, numba, scipy and
 python-control. Any change there misses the cache, and the run builds the
 diagram as before. A record that cannot be used (its machine code cleared
-from the engine's cache, a truncated file) is a miss too.
+from the engine's cache, a truncated file) is a miss too, and one that
+cannot be written (a read-only or full cache) is skipped with a warning.
 
 Every edit of a scenario makes a new record (about 0.2 MB), so
 :func:`store` keeps only the :data:`KEPT_RECORDS` most recently used ones;
@@ -27,6 +28,7 @@ Every edit of a scenario makes a new record (about 0.2 MB), so
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import importlib.metadata
@@ -44,6 +46,10 @@ _FORMAT = 1
 
 KEPT_RECORDS = 64
 """How many records :func:`store` keeps, the most recently used."""
+
+STALE_PARTIAL = 3600.0
+"""Age, s, beyond which :func:`store` removes a partial record file (its
+writer crashed: one writes for well under a second)."""
 
 _PACKAGES = ("flexforce.blocks", "flexforce.diagrams", "flexforce.analysis")
 _VERSIONED = ("numpy", "numba", "scipy", "control")
@@ -96,7 +102,10 @@ def store(scenario, compiled, initial, cache_dir=None):
     """Keep a prepared run of `scenario` for later runs.
 
     The records beyond the :data:`KEPT_RECORDS` most recently used ones
-    are removed.
+    are removed, and so are the partial files of writers that stopped
+    more than :data:`STALE_PARTIAL` seconds ago. The record is optional: if
+    it cannot be written (a read-only or full cache), a warning says so
+    and the run goes on without it.
 
     Parameters
     ----------
@@ -109,16 +118,27 @@ def store(scenario, compiled, initial, cache_dir=None):
 
     Returns
     -------
-    Path
-        The record written.
+    Path or None
+        The record written; None if it could not be.
     """
     path = record_path(scenario, cache_dir)
-    path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_suffix(f".{os.getpid()}.tmp")
-    with open(partial, "wb") as handle:
-        pickle.dump({"compiled": compiled, "initial": initial}, handle,
-                    protocol=pickle.HIGHEST_PROTOCOL)
-    os.replace(partial, path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(partial, "wb") as handle:
+            pickle.dump({"compiled": compiled, "initial": initial}, handle,
+                        protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(partial, path)
+    except OSError as error:
+        print(f"flexforce: warning: cannot keep the prepared run in "
+              f"{path.parent} ({error.strerror or error}); later runs of "
+              f"this scenario build its diagram again (set "
+              f"FLEXFORCE_CACHE_DIR to a writable directory to keep it)",
+              file=sys.stderr, flush=True)
+        return None
+    finally:
+        with contextlib.suppress(OSError):
+            partial.unlink(missing_ok=True)
     _prune(path.parent)
     return path
 
@@ -130,9 +150,17 @@ def _prune(directory):
         except OSError:       # removed meanwhile by another run's pruning
             return 0.0
 
+    # Removal is tidying, not needed by the run: one that fails (another
+    # run's pruning was first, say) is left to the next.
+    stale = time.time() - STALE_PARTIAL
+    for partial in directory.glob("*.tmp"):
+        if last_use(partial) < stale:
+            with contextlib.suppress(OSError):
+                partial.unlink(missing_ok=True)
     records = sorted(directory.glob("*.pickle"), key=last_use, reverse=True)
     for record in records[KEPT_RECORDS:]:
-        record.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            record.unlink(missing_ok=True)
 
 
 def load(scenario, cache_dir=None):

@@ -1,12 +1,15 @@
 """Prepared runs kept between runs of a scenario (analysis.run_cache)."""
 
 import dataclasses
+import errno
 import json
 import os
+import pathlib
 import pickle
 import subprocess
 import sys
 import textwrap
+import time
 import types
 
 import numpy as np
@@ -138,3 +141,42 @@ def test_only_the_most_recently_used_records_are_kept(monkeypatch,
     assert run_cache.load(scenarios[1], tmp_path) is None
     assert run_cache.load(scenarios[0], tmp_path) is not None
     assert run_cache.load(scenarios[2], tmp_path) is not None
+
+
+def test_a_record_that_cannot_be_written_is_skipped_with_a_warning(
+        monkeypatch, tmp_path, capsys):
+    runs = tmp_path / "runs"
+    replace = os.replace
+
+    def denied(source, target):
+        if pathlib.Path(target).parent.name == "runs":
+            raise PermissionError(errno.EACCES, "Permission denied",
+                                  str(target))
+        return replace(source, target)
+
+    monkeypatch.setattr(os, "replace", denied)
+    assert run_cache.store(SCENARIO, types.SimpleNamespace(), None,
+                           tmp_path) is None
+    warning = capsys.readouterr().err
+    assert f"cannot keep the prepared run in {runs}" in warning
+    assert "FLEXFORCE_CACHE_DIR" in warning
+    assert list(runs.iterdir()) == []                # no partial file left
+    assert run_cache.load(SCENARIO, tmp_path) is None
+    # A run in the default cache goes on without its record.
+    result, _ = run_scenario(SCENARIO, tmp_path / "out", horizon=0.01,
+                             log=lambda line: None, reuse=False,
+                             progress=False)
+    assert result.ok
+    assert "cannot keep the prepared run" in capsys.readouterr().err
+
+
+def test_partial_files_of_crashed_writers_are_removed(tmp_path):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    crashed, writing = runs / "crashed.123.tmp", runs / "writing.456.tmp"
+    for partial in (crashed, writing):
+        partial.write_bytes(b"part of a record")
+    hours_ago = time.time() - 2 * 3600.0
+    os.utime(crashed, (hours_ago, hours_ago))
+    run_cache.store(SCENARIO, types.SimpleNamespace(), None, tmp_path)
+    assert not crashed.exists() and writing.exists()
