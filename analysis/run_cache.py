@@ -18,8 +18,9 @@ which changes neither the diagram nor the start), the source of every
 flexforce module and the versions of Python, numpy, numba, scipy and
 python-control. Any change there misses the cache, and the run builds the
 diagram as before. A record that cannot be used (its machine code cleared
-from the engine's cache, a truncated file) is a miss too, and one that
-cannot be written (a read-only or full cache) is skipped with a warning.
+from the engine's cache, a truncated or altered file: a record starts with
+the SHA-256 of the rest) is a miss too, and one that cannot be written (a
+read-only or full cache) is skipped with a warning.
 
 Every edit of a scenario makes a new record (about 0.2 MB), so
 :func:`store` keeps only the :data:`KEPT_RECORDS` most recently used ones;
@@ -41,8 +42,11 @@ from pathlib import Path
 
 __all__ = ["run_key", "load", "store", "record_path", "KEPT_RECORDS"]
 
-_FORMAT = 1
+_FORMAT = 2
 """Bumped when what a record holds changes."""
+
+_DIGEST_SIZE = 32
+"""Bytes of the SHA-256 of the pickle that a record file starts with."""
 
 KEPT_RECORDS = 64
 """How many records :func:`store` keeps, the most recently used."""
@@ -122,12 +126,14 @@ def store(scenario, compiled, initial, cache_dir=None):
         The record written; None if it could not be.
     """
     path = record_path(scenario, cache_dir)
+    payload = pickle.dumps({"compiled": compiled, "initial": initial},
+                           protocol=pickle.HIGHEST_PROTOCOL)
     partial = path.with_suffix(f".{os.getpid()}.tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with open(partial, "wb") as handle:
-            pickle.dump({"compiled": compiled, "initial": initial}, handle,
-                        protocol=pickle.HIGHEST_PROTOCOL)
+            handle.write(hashlib.sha256(payload).digest())
+            handle.write(payload)
         os.replace(partial, path)
     except OSError as error:
         print(f"flexforce: warning: cannot keep the prepared run in "
@@ -181,8 +187,7 @@ def load(scenario, cache_dir=None):
     start = time.perf_counter()
     path = record_path(scenario, cache_dir)
     try:
-        with open(path, "rb") as handle:
-            record = pickle.load(handle)
+        record = _unpickle(path.read_bytes())
     # Whatever stops a record from loading (there is none, most often), the
     # run can still be prepared from scratch, and its record replaces this.
     except Exception:
@@ -195,3 +200,19 @@ def load(scenario, cache_dir=None):
     compiled.compile_time = time.perf_counter() - start
     compiled.from_cache = True
     return compiled, record["initial"]
+
+
+def _unpickle(data):
+    """The record in `data`, a record file's bytes.
+
+    Raises
+    ------
+    ValueError
+        If the pickle does not hash to the digest before it (a flipped bit
+        could otherwise unpickle to other numbers): checked before
+        unpickling, which loads the machine code.
+    """
+    digest, payload = data[:_DIGEST_SIZE], data[_DIGEST_SIZE:]
+    if hashlib.sha256(payload).digest() != digest:
+        raise ValueError("the record does not hash to its digest")
+    return pickle.loads(payload)

@@ -180,3 +180,18 @@ def test_partial_files_of_crashed_writers_are_removed(tmp_path):
     os.utime(crashed, (hours_ago, hours_ago))
     run_cache.store(SCENARIO, types.SimpleNamespace(), None, tmp_path)
     assert not crashed.exists() and writing.exists()
+
+
+def test_an_altered_record_is_a_miss_and_is_rebuilt(prepared, tmp_path):
+    compiled, initial = prepared
+    path = run_cache.store(SCENARIO, compiled, initial, tmp_path)
+    data = bytearray(path.read_bytes())
+    # One bit of the initial state: the record would still unpickle.
+    at = data.find(np.ascontiguousarray(initial).tobytes())
+    assert at > 0
+    data[at] ^= 1
+    path.write_bytes(data)
+    assert run_cache.load(SCENARIO, tmp_path) is None
+    run_cache.store(SCENARIO, compiled, initial, tmp_path)
+    _, start = run_cache.load(SCENARIO, tmp_path)
+    assert np.array_equal(start, initial)
