@@ -232,7 +232,8 @@ def _simulate_python_control(diagram, scenario, horizon, params, x0,
             solve_ivp_kwargs=dict(rtol=solver.rtol, atol=solver.atol,
                                   max_step=solver.max_step))
     except _Diverged as stop:
-        partial = _partial_result(diagram, seen, params, meta, start)
+        partial = _partial_result(diagram, seen, params, meta, start,
+                                  grid)
         partial.meta["reason"] = state_stop_reason(
             stop.time, diagram.state_labels[stop.index], stop.value,
             DIVERGENCE_BOUND)
@@ -244,7 +245,8 @@ def _simulate_python_control(diagram, scenario, horizon, params, x0,
         # its fixed-point sweep never settles on NaN.
         if "algebraic loop" not in str(error):
             raise
-        partial = _partial_result(diagram, seen, params, meta, start)
+        partial = _partial_result(diagram, seen, params, meta, start,
+                                  grid)
         partial.meta["reason"] = (
             "a block output became NaN (for example the corrected path "
             "x_cd left the workspace); python-control reports this as an "
@@ -269,9 +271,16 @@ class _Diverged(Exception):
         self.time, self.index, self.value = time, index, value
 
 
-def _partial_result(diagram, seen, params, meta, start):
-    time = np.array(seen["t"])
-    states = np.array(seen["x"]).reshape(len(time), diagram.nstates)
+def _partial_result(diagram, seen, params, meta, start, grid):
+    # The solver's evaluations interpolated onto the grid of a finished
+    # run: they sit at its stages' times, neither steps nor grid points,
+    # and the metrics take a uniform grid.
+    recorded = np.array(seen["t"])
+    evaluated = np.array(seen["x"]).reshape(len(recorded), diagram.nstates)
+    time = grid[grid <= recorded[-1]] if recorded.size else grid[:0]
+    states = np.empty((len(time), diagram.nstates))
+    for column in range(diagram.nstates if time.size else 0):
+        states[:, column] = np.interp(time, recorded, evaluated[:, column])
     diagram._update_params(params or {})
     outputs = np.full((len(time), diagram.noutputs), np.nan)
     for row, (t, x) in enumerate(zip(time, states)):

@@ -10,7 +10,8 @@ from flexforce.analysis.metrics import METRIC_KEYS
 from flexforce.analysis.engine import compile_diagram
 from flexforce.analysis.errors import SimulationDiverged
 from flexforce.analysis.run import run_scenario, scenario_metrics
-from flexforce.analysis.simulate import engine_outputs, initial_state, simulate
+from flexforce.analysis.simulate import (engine_outputs, initial_state, simulate,
+                                         time_grid)
 from flexforce.blocks.params import signals
 from flexforce.blocks.plant import flexible_joint_plant, static_motor_angles
 from flexforce.blocks.robot import gravity, wrist_jacobian
@@ -417,3 +418,17 @@ def test_the_paper_task_meets_its_acceptance_thresholds():
     assert 1e-4 < metrics["flex_max_rad"][2] < 1e-3
     for name, values in result.signals.items():
         assert np.all(np.isfinite(values)), name
+
+
+def test_python_control_keeps_a_diverged_run_on_the_uniform_grid(diagram):
+    # A force gain that makes the loop blow up within 10 ms. The solver's
+    # evaluations sit at its stages' times; the partial result must be on
+    # the grid that a finished run has, which the metrics assume.
+    with pytest.raises(SimulationDiverged) as stop:
+        simulate(diagram, SCENARIO, horizon=0.012, params={"force_kp": 50.0})
+    partial = stop.value.result
+    grid = time_grid(0.012, SCENARIO.solver.log_rate)
+    assert 10 < partial.time.size < grid.size
+    np.testing.assert_array_equal(partial.time, grid[:partial.time.size])
+    assert np.all(np.isfinite(partial.states))
+    assert partial.signals["F"].shape == partial.time.shape
