@@ -135,6 +135,9 @@ def compute_metrics(result, settling_time=1.0, disturbance_time=None,
         run, too coarse a log) is None.
     """
     time = np.asarray(result.time)
+    if time.size == 0:
+        # A run stopped at its start (a diverged start state).
+        return dict.fromkeys(METRIC_KEYS)
     sig = result.signals
     normal = np.asarray(wall_normal, float)
     normal = normal / np.linalg.norm(normal)

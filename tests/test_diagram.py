@@ -402,6 +402,9 @@ def test_python_control_names_the_state_that_left_its_bound(diagram,
     assert stop.value.result.meta["reason"] == (
         f"t = 0 s: state {diagram.state_labels[first]} = {x0[first]:.6g} "
         f"exceeds the bound 1")
+    # Nothing was simulated, so no metric has a value.
+    metrics = scenario_metrics(stop.value.result, SCENARIO)
+    assert metrics and all(value is None for value in metrics.values())
 
 
 @pytest.mark.slow
