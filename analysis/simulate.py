@@ -331,6 +331,8 @@ def simulate_batch(diagram, scenario, params, *, horizon=None, threads=None):
     params = [dict(p) for p in members]
     if not params:
         raise ValueError("params: the batch needs at least one member")
+    from .engine import check_horizon
+    check_horizon(horizon, solver.dt)
     compiled = compile_for_task(diagram)
     starts = []
     for index, member in enumerate(params):

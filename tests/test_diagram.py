@@ -327,6 +327,12 @@ def test_a_batch_takes_a_list_of_dicts_and_says_so():
                                          "dicts, one per member, got dict"):
         simulate_batch(hybrid_force_position(SCENARIO), SCENARIO,
                        {"stc_alpha": 300.0})
+    for horizon, message in ((0.0, r"horizon: must be > 0, got 0.0 s"),
+                             (1.5e-4, r"horizon: 0.00015 s is not a whole "
+                                      r"number of steps")):
+        with pytest.raises(ValueError, match=message):
+            simulate_batch(hybrid_force_position(SCENARIO), SCENARIO,
+                           [{"stc_alpha": 300.0}], horizon=horizon)
     with pytest.raises(ValueError, match=r"params\[1\]: stc_alpha: must be "
                                          r"> 0, got -1.0"):
         simulate_batch(hybrid_force_position(SCENARIO), SCENARIO,
