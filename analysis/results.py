@@ -75,6 +75,24 @@ class SimulationResult:
         """True unless the run diverged."""
         return self.meta.get("status", "ok") == "ok"
 
+    def response(self):
+        """The run as a :class:`control.TimeResponseData`.
+
+        Its outputs are the signals under python-control's labels (``q[0]``,
+        ``F``, ...), so ``response.outputs["F"]`` and ``to_pandas()`` work as
+        on the result of :func:`control.input_output_response`; for a run
+        that diverged, ``success`` is False and ``message`` its reason.
+        """
+        import control as ct
+        labels, matrix = self.columns()
+        states = (None if self.states is None or not self.state_labels
+                  else np.asarray(self.states).T)
+        return ct.TimeResponseData(
+            self.time, matrix[:, 1:].T, states=states,
+            output_labels=labels[1:],
+            state_labels=self.state_labels if states is not None else None,
+            issiso=False, success=self.ok, message=self.meta.get("reason"))
+
     def columns(self):
         """Return ``(labels, matrix)`` of every signal, one column each."""
         labels, columns = ["t"], [self.time]

@@ -441,3 +441,23 @@ def test_python_control_keeps_a_diverged_run_on_the_uniform_grid(diagram):
     np.testing.assert_array_equal(partial.time, grid[:partial.time.size])
     assert np.all(np.isfinite(partial.states))
     assert partial.signals["F"].shape == partial.time.shape
+
+
+def test_a_result_is_a_python_control_time_response(diagram):
+    result = simulate(diagram, SCENARIO, horizon=0.002, engine="compiled")
+    response = result.response()
+    assert isinstance(response, ct.TimeResponseData) and response.success
+    np.testing.assert_array_equal(response.time, result.time)
+    np.testing.assert_array_equal(response.outputs["F"], result.signals["F"])
+    np.testing.assert_array_equal(response.outputs["q[2]"],
+                                  result.signals["q"][:, 2])
+    assert response.states.shape == (diagram.nstates, result.time.size)
+    np.testing.assert_array_equal(
+        response.states[diagram.state_labels.index("plant_theta[1]")],
+        result.states[:, diagram.state_labels.index("plant_theta[1]")])
+    with pytest.raises(SimulationDiverged) as stop:
+        simulate(diagram, SCENARIO, horizon=0.012, params={"force_kp": 50.0},
+                 engine="compiled")
+    diverged = stop.value.result.response()
+    assert not diverged.success
+    assert diverged.message == stop.value.result.meta["reason"]
