@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import subprocess
 import sys
 import textwrap
@@ -632,6 +633,50 @@ def test_diverging_member_is_stopped_while_the_others_finish(pid_wall):
     # Without an output bound the state bound catches it.
     unbounded = compiled.simulate(0.02, x0=x0, params=members[1])
     assert "state" in unbounded.reasons[0]
+
+
+def test_ctrl_c_stops_a_threaded_batch_after_the_running_members():
+    """SIGINT during a batch on two threads raises KeyboardInterrupt once
+    the two running members finish, not after the whole batch."""
+    script = textwrap.dedent(f"""
+        import json, math, os, signal, sys, threading, time
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        from test_engine import linear_diagram
+        from flexforce.analysis.engine import compile_diagram
+        # A background job of a shell ignores SIGINT, and Python keeps
+        # that: restore Ctrl-C's KeyboardInterrupt.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        compiled = compile_diagram(linear_diagram(), announce=False)
+        options = dict(dt=1e-5, x0=[1.0, 0.0], log_every=1000)
+        compiled.simulate(0.5, **options)
+        start = time.perf_counter()
+        compiled.simulate(0.5, **options)
+        member = time.perf_counter() - start
+        # About 3 s of members on two threads.
+        count = min(1000, math.ceil(6.0 / member))
+        timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+        timer.start()
+        start = time.perf_counter()
+        try:
+            compiled.simulate(0.5, params=[{{}}] * count, threads=2,
+                              **options)
+            outcome = "finished"
+        except KeyboardInterrupt:
+            outcome = "interrupted"
+        elapsed = time.perf_counter() - start
+        timer.join()
+        print(json.dumps(dict(outcome=outcome, elapsed=elapsed,
+                              member=member, batch=count * member / 2,
+                              threads=threading.active_count())))
+    """)
+    report = json.loads(subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True,
+        check=True, timeout=60).stdout)
+    assert report["outcome"] == "interrupted"
+    # The signal at 0.3 s, then at most the two running members.
+    assert report["elapsed"] < 0.8 + 2 * report["member"], report
+    assert report["elapsed"] < report["batch"] / 2, report
+    assert report["threads"] == 1, "the worker threads were joined"
 
 
 # --------------------------------------------------------------------------

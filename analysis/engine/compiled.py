@@ -708,7 +708,10 @@ def _run_members(run, count, threads):
     """Call run(m) for every member, spread over threads as they free up.
 
     Members are handed out one at a time, so a member that stops early
-    frees its thread for the next one.
+    frees its thread for the next one. An exception, in a worker or in
+    this thread (KeyboardInterrupt on Ctrl-C), stops the handing out: the
+    members already running finish, the threads are joined and the
+    exception is raised.
     """
     threads = min(count, threads or numba.config.NUMBA_NUM_THREADS)
     if threads <= 1:
@@ -717,16 +720,36 @@ def _run_members(run, count, threads):
         return
     members = iter(range(count))
     lock = threading.Lock()
+    stop = threading.Event()
 
     def worker():
-        while True:
+        while not stop.is_set():
             with lock:
                 m = next(members, None)
             if m is None:
                 return
-            run(m)
+            try:
+                run(m)
+            except BaseException:
+                stop.set()
+                raise
 
     with concurrent.futures.ThreadPoolExecutor(threads) as pool:
-        for future in [pool.submit(worker) for _ in range(threads)]:
-            future.result()
-
+        futures = [pool.submit(worker) for _ in range(threads)]
+        try:
+            # Short waits: a signal's handler (Ctrl-C's KeyboardInterrupt)
+            # runs between them, where a wait without a timeout is not
+            # interrupted on every platform (on Windows, not at all).
+            pending = futures
+            while pending:
+                done, pending = concurrent.futures.wait(
+                    pending, timeout=0.05,
+                    return_when=concurrent.futures.FIRST_EXCEPTION)
+                for future in done:
+                    future.result()
+        except BaseException:
+            # A member already running finishes: the compiled loop has
+            # released the GIL and cannot be interrupted. The workers then
+            # take no further member, and leaving the pool joins them.
+            stop.set()
+            raise
