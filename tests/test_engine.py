@@ -971,6 +971,23 @@ def test_simulate_compiled_returns_the_analysis_result(pid_wall):
     assert np.isfinite(partial.signals["q"]).all()
 
 
+def test_simulate_compiled_takes_one_initial_state_only(pid_wall):
+    """A batch of initial states would run and return its first member."""
+    from types import SimpleNamespace
+
+    from flexforce.analysis.engine import run_compiled, simulate_compiled
+    diagram, compiled, x0 = pid_wall
+    scenario = SimpleNamespace(solver=SimpleNamespace(dt=1e-4,
+                                                      log_rate=2000.0))
+    starts = np.array([x0, x0])
+    message = (rf"initial: must have shape \({diagram.nstates},\), the "
+               rf"diagram's states, got \(2, {diagram.nstates}\)")
+    with pytest.raises(ValueError, match=message):
+        simulate_compiled(diagram, scenario, horizon=1e-3, initial=starts)
+    with pytest.raises(ValueError, match=message):
+        run_compiled(compiled, scenario, horizon=1e-3, initial=starts)
+
+
 @pytest.mark.slow
 def test_paper_diagram_matches_python_control():
     """The full hybrid force/position diagram, unchanged, over 10 ms."""

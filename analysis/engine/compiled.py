@@ -146,12 +146,17 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None,
 
     Raises
     ------
+    ValueError
+        If `initial` is not one state vector (:func:`check_initial`).
     SimulationDiverged
         If the run stopped; its ``result`` holds the run up to the stop.
     """
     from ..simulate import compile_for_task, engine_outputs, initial_state
 
     check_horizon(horizon, scenario.solver.dt)
+    if initial is not None:
+        # Before the compilation, which can take tens of seconds.
+        initial = check_initial(initial, diagram.nstates)
     compiled = compile_for_task(diagram)
     if initial is None:
         initial = initial_state(diagram, scenario, params,
@@ -188,6 +193,34 @@ def check_horizon(horizon, dt):
                          f"--horizon to a multiple of it)")
 
 
+def check_initial(initial, nstates):
+    """One initial state of a task's run, as an array.
+
+    Parameters
+    ----------
+    initial : array_like
+        The initial state given to :func:`simulate_compiled` or
+        :func:`run_compiled`.
+    nstates : int
+        The diagram's number of states.
+
+    Returns
+    -------
+    ndarray, shape (nstates,)
+
+    Raises
+    ------
+    ValueError
+        For any other shape: the engine would take an (N, nstates) array
+        as a batch and the run would return its first member only.
+    """
+    initial = np.asarray(initial, dtype=float)
+    if initial.shape != (nstates,):
+        raise ValueError(f"initial: must have shape ({nstates},), the "
+                         f"diagram's states, got {initial.shape}")
+    return initial
+
+
 def run_compiled(compiled, scenario, *, horizon, initial, params=None,
                  progress=False):
     """Run a compiled diagram on a scenario's task.
@@ -218,6 +251,8 @@ def run_compiled(compiled, scenario, *, horizon, initial, params=None,
 
     Raises
     ------
+    ValueError
+        If `initial` is not one state vector (:func:`check_initial`).
     SimulationDiverged
         If the run stopped; its ``result`` holds the run up to the stop.
     """
@@ -226,6 +261,7 @@ def run_compiled(compiled, scenario, *, horizon, initial, params=None,
 
     solver = scenario.solver
     check_horizon(horizon, solver.dt)
+    initial = check_initial(initial, len(compiled.state_labels))
     result = compiled.simulate(
         horizon, dt=solver.dt, x0=initial, params=params or {},
         log_every=_steps_per_log(solver), state_bound=DIVERGENCE_BOUND)
