@@ -635,6 +635,19 @@ def test_diverging_member_is_stopped_while_the_others_finish(pid_wall):
     assert "state" in unbounded.reasons[0]
 
 
+def test_threads_must_be_a_whole_number_of_at_least_one(linear):
+    _, compiled = linear
+    for bad in (0, -1, 1.5, "2", True):
+        with pytest.raises(ValueError, match=rf"threads: must be a whole "
+                                             rf"number >= 1 \(or None for "
+                                             rf"all cores\), got {bad!r}"):
+            compiled.simulate(1e-3, dt=1e-3, x0=np.zeros((2, 2)),
+                              threads=bad)
+    for good in (None, 1, 2, np.int64(3), 2.0):
+        assert compiled.simulate(1e-3, dt=1e-3, x0=np.zeros((2, 2)),
+                                 threads=good).finished.all()
+
+
 def test_ctrl_c_stops_a_threaded_batch_after_the_running_members():
     """SIGINT during a batch on two threads raises KeyboardInterrupt once
     the two running members finish, not after the whole batch."""

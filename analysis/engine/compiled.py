@@ -523,9 +523,10 @@ class CompiledDiagram:
             magnitude of that diagram output exceeds the bound.
         t0 : float, optional
             Initial time, s.
-        threads : int, optional
-            Members run in parallel on this many threads (the compiled loop
-            releases the GIL); numba's thread count (the cores) by default.
+        threads : int or None, optional
+            Members run in parallel on this many threads, >= 1 (the
+            compiled loop releases the GIL); None, the default, for
+            numba's thread count (the cores).
         max_log_bytes : int, optional
             Refuse to allocate logs larger than this.
         method : {"rk4", "euler"}, optional
@@ -568,6 +569,13 @@ class CompiledDiagram:
         log_every = int(log_every)
         if log_every < 1:
             raise ValueError(f"log_every: must be >= 1, got {log_every!r}")
+        if threads is not None:
+            # 0 and negative counts used to mean all cores and one thread.
+            whole = _whole_number(threads)
+            if whole is None or whole < 1:
+                raise ValueError(f"threads: must be a whole number >= 1 (or "
+                                 f"None for all cores), got {threads!r}")
+            threads = whole
         param_list, x0, const = self._members(params, x0, inputs)
         count = x0.shape[0]
         packed = self._packed_params(param_list)
@@ -738,6 +746,20 @@ class CompiledDiagram:
             dt_limit=float(min((rk4_step_limit(z) for z in modes),
                                default=np.inf)),
             unstable=eigenvalues[~decaying])
+
+
+def _whole_number(value):
+    """`value` as an int if it is a whole number (2 or 2.0), else None.
+
+    A bool is not one: ``threads=True`` is a slip, not one thread.
+    """
+    if isinstance(value, (bool, np.bool_)):
+        return None
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real) and float(value).is_integer():
+        return int(value)
+    return None
 
 
 def _run_members(run, count, threads):
