@@ -40,7 +40,8 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["run_key", "load", "store", "record_path", "KEPT_RECORDS"]
+__all__ = ["run_key", "load", "store", "record_path", "KEPT_RECORDS",
+           "STALE_PARTIAL"]
 
 _FORMAT = 2
 """Bumped when what a record holds changes."""
