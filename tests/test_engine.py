@@ -635,6 +635,19 @@ def test_diverging_member_is_stopped_while_the_others_finish(pid_wall):
     assert "state" in unbounded.reasons[0]
 
 
+def test_log_every_must_be_a_whole_number_of_steps(linear):
+    _, compiled = linear
+    for bad in (2.5, 0, -2, "2", None):
+        with pytest.raises(ValueError, match=rf"log_every: must be a whole "
+                                             rf"number >= 1 \(of steps\), "
+                                             rf"got {bad!r}"):
+            compiled.simulate(0.01, dt=1e-3, log_every=bad)
+    for good in (2, np.int64(2), 2.0):
+        assert compiled.simulate(0.01, dt=1e-3,
+                                 log_every=good).time.tolist() == \
+            pytest.approx(np.arange(6) * 2e-3)
+
+
 def test_threads_must_be_a_whole_number_of_at_least_one(linear):
     _, compiled = linear
     for bad in (0, -1, 1.5, "2", True):

@@ -510,7 +510,8 @@ class CompiledDiagram:
             ``sample_period`` (which the diagram builder sets for a digital
             controller) is the default; None or 0 makes a block continuous.
         log_every : int, optional
-            Log every this many steps (1: every step).
+            Log every this many steps, a whole number >= 1 (1: every
+            step).
         log_outputs : list of str, optional
             Diagram outputs to log (a base name such as ``"tau"`` selects
             ``tau[0..2]``); all by default.
@@ -566,9 +567,12 @@ class CompiledDiagram:
         if duration < 0 or nsteps is None:
             raise ValueError(f"duration: {duration!r} s must be a "
                              f"non-negative whole number of steps dt = {dt!r}")
-        log_every = int(log_every)
-        if log_every < 1:
-            raise ValueError(f"log_every: must be >= 1, got {log_every!r}")
+        # int() would truncate 2.5 steps to 2 without a word.
+        whole = _whole_number(log_every)
+        if whole is None or whole < 1:
+            raise ValueError(f"log_every: must be a whole number >= 1 (of "
+                             f"steps), got {log_every!r}")
+        log_every = whole
         if threads is not None:
             # 0 and negative counts used to mean all cores and one thread.
             whole = _whole_number(threads)
