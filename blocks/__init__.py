@@ -7,4 +7,6 @@ numpy kernels that serve one run or a batch, and a factory that returns a
 
 # Before any block module compiles: numba's cache of flexforce's functions
 # then notices an edit to any of them (see kernel_cache).
-from . import kernel_cache  # noqa: F401
+from . import kernel_cache
+
+kernel_cache.register()

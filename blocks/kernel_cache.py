@@ -5,11 +5,12 @@ file is unchanged while a function it calls in another module has changed
 (the Newton-Euler passes of ``robot.py``, which the plant, the observer and
 the IDM call) would load machine code compiled with the old callee, which
 numba linked into it. :class:`PackageStampLocator`, registered ahead of
-numba's own locators when :mod:`flexforce.blocks` is imported, adds to the
-stamp of every function defined in flexforce's sources the digest of all
-of those sources that define compiled functions: editing any of them
-compiles every flexforce function again, once. Functions defined outside
-flexforce (a block of your own) are left to numba's locators.
+numba's own locators by :func:`register` when :mod:`flexforce.blocks` is
+imported, adds to the stamp of every function defined in flexforce's
+sources the digest of all of those sources that define compiled
+functions: editing any of them compiles every flexforce function again,
+once. Functions defined outside flexforce (a block of your own) are left
+to numba's locators.
 
 Where none of numba's locators can write (a read-only installation whose
 user has no writable cache directory), flexforce's functions are cached
@@ -26,7 +27,7 @@ from pathlib import Path
 
 from numba.core import caching
 
-__all__ = ["PackageStampLocator", "compiled_sources_digest"]
+__all__ = ["PackageStampLocator", "compiled_sources_digest", "register"]
 
 # numba 0.68 made the cache classes public; earlier releases name them
 # with a leading underscore.
@@ -127,5 +128,7 @@ class PackageStampLocator(caching._CacheLocator):
         return None
 
 
-if PackageStampLocator not in _CacheImpl._locator_classes:
-    _CacheImpl._locator_classes.insert(0, PackageStampLocator)
+def register():
+    """Put :class:`PackageStampLocator` ahead of numba's locators, once."""
+    if PackageStampLocator not in _CacheImpl._locator_classes:
+        _CacheImpl._locator_classes.insert(0, PackageStampLocator)
