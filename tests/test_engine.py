@@ -592,6 +592,25 @@ def test_state_bound_stops_a_divergence_downwards():
     assert crossing <= result.stop_time[0] < crossing + 2e-3
 
 
+def test_bounds_must_be_positive_numbers(linear):
+    _, compiled = linear
+    for bad in (float("nan"), 0.0, -1.0, "1e3", True, None):
+        with pytest.raises(ValueError, match=rf"state_bound: must be a "
+                                             rf"number > 0 \(inf: no "
+                                             rf"bound\), got {bad!r}"):
+            compiled.simulate(0.01, dt=1e-3, state_bound=bad)
+        with pytest.raises(ValueError, match=rf"output_bounds\['x0'\]: must "
+                                             rf"be a number > 0 \(inf: no "
+                                             rf"bound\), got {bad!r}"):
+            compiled.simulate(0.01, dt=1e-3, output_bounds={"x0": bad})
+    # inf is no bound: the divergence of the test above runs to the end.
+    diverging = dict(dt=1e-3, x0=[-1.0, 0.0], inputs=[0.0],
+                     params={"osc_frequency": 0.0, "gain_k": -10.0})
+    assert compiled.simulate(4.0, state_bound=np.inf, **diverging).finished
+    assert compiled.simulate(4.0, state_bound=np.float64(1e3),
+                             **diverging).status == ["stopped"]
+
+
 def test_whole_steps_allows_a_millionth_of_slack():
     assert whole_steps(0.003, 1.0 / 30000) == 90
     assert whole_steps(1e-4 * (90 + 5e-5), 1e-4) == 90

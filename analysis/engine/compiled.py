@@ -518,10 +518,12 @@ class CompiledDiagram:
         log_states : list of str or False, optional
             States to log; all by default, none with False.
         state_bound : float, optional
-            Stop a member when a state's magnitude exceeds this.
+            Stop a member when a state's magnitude exceeds this, > 0;
+            ``inf`` for no bound.
         output_bounds : dict, optional
             ``{output label or base name: bound}``: stop a member when the
-            magnitude of that diagram output exceeds the bound.
+            magnitude of that diagram output exceeds the bound (> 0, as
+            `state_bound`).
         t0 : float, optional
             Initial time, s.
         threads : int or None, optional
@@ -544,6 +546,11 @@ class CompiledDiagram:
         -------
         SimulationResult
         """
+        # Here rather than in _run: loading the machine code passes a
+        # negative bound on purpose.
+        _check_bound("state_bound", state_bound)
+        for name, bound in (output_bounds or {}).items():
+            _check_bound(f"output_bounds[{name!r}]", bound)
         return self._run(
             duration, dt=dt, x0=x0, params=params, inputs=inputs,
             sample_periods=sample_periods, log_every=log_every,
@@ -646,9 +653,15 @@ class CompiledDiagram:
         for kernel in kernels:
             kernel.compile(SIGNATURE)
         # Every block continuous: a sampled block's period need not be a
-        # multiple of the default step that this call takes.
-        self.simulate(0.0, state_bound=-1.0,
-                      sample_periods=dict.fromkeys(self._block_names))
+        # multiple of the default step that this call takes. The negative
+        # bound stops the member before its first evaluation, so that
+        # loading runs no kernel on the zero state.
+        self._run(
+            0.0, dt=DEFAULT_DT, x0=None, params=None, inputs=None,
+            sample_periods=dict.fromkeys(self._block_names), log_every=1,
+            log_outputs=None, log_states=None, state_bound=-1.0,
+            output_bounds=None, t0=0.0, threads=1, max_log_bytes=np.inf,
+            method="rk4")
 
     def __getstate__(self):
         return dict(self.__dict__, system=None, _module=None, _blocks=None,
@@ -750,6 +763,18 @@ class CompiledDiagram:
             dt_limit=float(min((rk4_step_limit(z) for z in modes),
                                default=np.inf)),
             unstable=eigenvalues[~decaying])
+
+
+def _check_bound(name, bound):
+    """Refuse a bound of :meth:`CompiledDiagram.simulate` that is not > 0.
+
+    The loop stops when a magnitude exceeds the bound: NaN would never
+    stop it, a bound <= 0 would at once (or on any non-zero value).
+    """
+    if isinstance(bound, (bool, np.bool_)) or not isinstance(
+            bound, numbers.Real) or not bound > 0:
+        raise ValueError(f"{name}: must be a number > 0 (inf: no bound), "
+                         f"got {bound!r}")
 
 
 def _whole_number(value):
