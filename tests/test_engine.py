@@ -930,6 +930,23 @@ def test_result_views(linear):
         result.output("x1")
 
 
+def test_logged_signals_are_a_list_not_a_bare_name(linear):
+    _, compiled = linear
+    for bad in ("x0", 3):
+        with pytest.raises(ValueError, match=rf"log_outputs: must be a list "
+                                             rf"of signal names, got {bad!r}"):
+            compiled.simulate(0.01, dt=1e-3, log_outputs=bad)
+    for bad in ("osc_x", True):
+        with pytest.raises(ValueError, match=rf"log_states: must be a list "
+                                             rf"of state names \(or False\), "
+                                             rf"got {bad!r}"):
+            compiled.simulate(0.01, dt=1e-3, log_states=bad)
+    result = compiled.simulate(0.01, dt=1e-3, log_outputs=("x0",),
+                               log_states=["osc_x"])
+    assert result.output_labels == ["x0"]
+    assert result.state_labels == ["osc_x[0]", "osc_x[1]"]
+
+
 def test_compilation_is_cached_between_processes(linear):
     """A new process loads the machine code that this one compiled."""
     _, compiled = linear

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections.abc
 import concurrent.futures
 import importlib
 import numbers
@@ -435,10 +436,16 @@ class CompiledDiagram:
         return values
 
     @staticmethod
-    def _select(labels, wanted, what):
+    def _select(labels, wanted, what, names="signal names"):
         """Indices of `wanted` labels; a base name selects name[0], ..."""
         if wanted is None:
             return list(range(len(labels)))
+        # A bare string would be taken letter by letter ("no signal named
+        # 't'").
+        if isinstance(wanted, (str, bytes)) or not isinstance(
+                wanted, collections.abc.Iterable):
+            raise ValueError(f"{what}: must be a list of {names}, got "
+                             f"{wanted!r}")
         chosen = []
         for name in wanted:
             hits = [i for i, label in enumerate(labels)
@@ -594,7 +601,8 @@ class CompiledDiagram:
 
         out_rows = self._select(self.output_labels, log_outputs, "log_outputs")
         state_rows = [] if log_states is False else self._select(
-            self.state_labels, log_states, "log_states")
+            self.state_labels, log_states, "log_states",
+            "state names (or False)")
         n_log = nsteps // log_every + 1
         size = count * n_log * (len(out_rows) + len(state_rows)) * 8
         if size > max_log_bytes:
