@@ -472,6 +472,16 @@ def test_bad_sample_period_and_unknown_params_are_errors(linear):
         compiled.simulate(0.01, dt=1e-3, params={"gain_kk": 1.0})
     with pytest.raises(ValueError, match=r"params\[1\]: "):
         compiled.simulate(0.01, dt=1e-3, params=[{}, {"gain_k": "x"}])
+    with pytest.raises(ValueError, match=r"params: keys must be strings, "
+                                         r"flat params names such as "
+                                         r"'stc_alpha', got 1"):
+        compiled.simulate(0.01, dt=1e-3, params={1: 2.0})
+    with pytest.raises(ValueError, match=r"params\[1\]: keys must be "
+                                         r"strings.*got \('gain_k',\)"):
+        compiled.simulate(0.01, dt=1e-3, params=[{}, {("gain_k",): 2.0}])
+    with pytest.raises(ValueError, match=r"params\[0\]: must be a dict of "
+                                         r"flat params, got int 1"):
+        compiled.simulate(0.01, dt=1e-3, params=[1, {}])
 
 
 # --------------------------------------------------------------------------

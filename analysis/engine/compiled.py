@@ -403,10 +403,20 @@ class CompiledDiagram:
             raise ValueError(f"params, x0 and inputs give different batch "
                              f"sizes {sorted(sizes)}")
         count = sizes.pop() if sizes else 1
+        for index, flat in enumerate(param_list):
+            where = "params" if len(param_list) == 1 else f"params[{index}]"
+            if not isinstance(flat, dict):
+                raise ValueError(f"{where}: must be a dict of flat params, "
+                                 f"got {type(flat).__name__} {flat!r}")
+            # check_keys would fail on such a key with a bare TypeError.
+            for key in flat:
+                if not isinstance(key, str):
+                    raise ValueError(
+                        f"{where}: keys must be strings, flat params names "
+                        f"such as 'stc_alpha', got {key!r}")
+            check_keys(flat, self._keys)
         if len(param_list) == 1:
             param_list = param_list * count
-        for flat in param_list:
-            check_keys(flat, self._keys)
         nx = len(self.state_labels)
         if x0.shape not in ((nx,), (count, nx)):
             raise ValueError(f"x0: must have shape ({nx},) or ({count}, "
