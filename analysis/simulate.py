@@ -340,7 +340,8 @@ def simulate_batch(diagram, scenario, params, *, horizon=None, threads=None):
             starts.append(initial_state(diagram, scenario, member,
                                         engine_outputs(compiled)))
         except ValueError as error:
-            raise ValueError(f"params[{index}]: {error}") from None
+            message = str(error).removeprefix("params: ")
+            raise ValueError(f"params[{index}]: {message}") from None
     x0 = np.array(starts)
     batch = compiled.simulate(
         horizon, dt=solver.dt, x0=x0, params=params,
@@ -370,7 +371,9 @@ def member_result(batch, member, meta):
     outputs, states = batch.outputs[member], batch.states[member]
     kept = slice(None)
     if not batch.finished[member]:
-        kept = ~np.all(np.isnan(outputs), axis=1)
+        logged = np.concatenate([outputs, states], axis=1)
+        kept = (~np.all(np.isnan(logged), axis=1) if logged.shape[1]
+                else batch.time < batch.stop_time[member])
     return SimulationResult(
         batch.time[kept], group_signals(batch.output_labels, outputs[kept]),
         states[kept], batch.state_labels, meta)

@@ -333,6 +333,10 @@ def test_a_batch_takes_a_list_of_dicts_and_says_so():
         with pytest.raises(ValueError, match=message):
             simulate_batch(hybrid_force_position(SCENARIO), SCENARIO,
                            [{"stc_alpha": 300.0}], horizon=horizon)
+    with pytest.raises(ValueError, match=r"^params\[0\]: unknown key "
+                                         r"'stc_alpah'"):
+        simulate_batch(hybrid_force_position(SCENARIO), SCENARIO,
+                       [{"stc_alpah": 300.0}], horizon=0.002)
     with pytest.raises(ValueError, match=r"params\[1\]: stc_alpha: must be "
                                          r"> 0, got -1.0"):
         simulate_batch(hybrid_force_position(SCENARIO), SCENARIO,
@@ -461,3 +465,17 @@ def test_a_result_is_a_python_control_time_response(diagram):
     diverged = stop.value.result.response()
     assert not diverged.success
     assert diverged.message == stop.value.result.meta["reason"]
+
+
+def test_a_stopped_member_keeps_its_rows_when_only_states_are_logged(
+        diagram):
+    from flexforce.analysis.simulate import compile_for_task, member_result
+    compiled = compile_for_task(diagram, announce=False)
+    params = {"force_kp": 50.0}     # blows up within 10 ms
+    options = dict(x0=initial_state(diagram, SCENARIO, params), params=params)
+    everything = member_result(compiled.simulate(0.012, **options), 0, {})
+    states_only = member_result(
+        compiled.simulate(0.012, log_outputs=[], **options), 0, {})
+    assert 10 < everything.time.size < 121
+    np.testing.assert_array_equal(states_only.time, everything.time)
+    np.testing.assert_array_equal(states_only.states, everything.states)
