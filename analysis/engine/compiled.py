@@ -148,7 +148,7 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None,
     Raises
     ------
     ValueError
-        If `initial` is not one state vector (:func:`check_initial`).
+        If `initial` is not one state vector, of shape (nstates,).
     SimulationDiverged
         If the run stopped; its ``result`` holds the run up to the stop.
     """
@@ -157,7 +157,7 @@ def simulate_compiled(diagram, scenario, *, horizon, params=None,
     check_horizon(horizon, scenario.solver.dt)
     if initial is not None:
         # Before the compilation, which can take tens of seconds.
-        initial = check_initial(initial, diagram.nstates)
+        initial = _check_initial(initial, diagram.nstates)
     compiled = compile_for_task(diagram)
     if initial is None:
         initial = initial_state(diagram, scenario, params,
@@ -194,7 +194,7 @@ def check_horizon(horizon, dt):
                          f"--horizon to a multiple of it)")
 
 
-def check_initial(initial, nstates):
+def _check_initial(initial, nstates):
     """One initial state of a task's run, as an array.
 
     Parameters
@@ -253,7 +253,7 @@ def run_compiled(compiled, scenario, *, horizon, initial, params=None,
     Raises
     ------
     ValueError
-        If `initial` is not one state vector (:func:`check_initial`).
+        If `initial` is not one state vector, of shape (nstates,).
     SimulationDiverged
         If the run stopped; its ``result`` holds the run up to the stop.
     """
@@ -262,7 +262,7 @@ def run_compiled(compiled, scenario, *, horizon, initial, params=None,
 
     solver = scenario.solver
     check_horizon(horizon, solver.dt)
-    initial = check_initial(initial, len(compiled.state_labels))
+    initial = _check_initial(initial, len(compiled.state_labels))
     result = compiled.simulate(
         horizon, dt=solver.dt, x0=initial, params=params or {},
         log_every=_steps_per_log(solver), state_bound=DIVERGENCE_BOUND)
