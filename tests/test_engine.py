@@ -891,6 +891,17 @@ def test_sample_period_attribute_is_the_default(pid_wall):
     np.testing.assert_array_equal(implicit.outputs, explicit.outputs)
     np.testing.assert_array_equal(overridden.outputs, continuous.outputs)
     assert np.abs(explicit.outputs - continuous.outputs).max() > 0.0
+    # A bad period names where it came from.
+    pid.sample_period = 2.5e-4
+    try:
+        with pytest.raises(ValueError, match=r"^the sample_period of block "
+                                             r"'pid': the period 0.00025 s"):
+            compiled.simulate(0.005, x0=x0, dt=1e-3)
+        with pytest.raises(ValueError, match=r"^sample_periods\['pid'\]: "):
+            compiled.simulate(0.005, x0=x0, dt=1e-3,
+                              sample_periods={"pid": 2.5e-3})
+    finally:
+        del pid.sample_period
 
 
 def test_seeded_encoder_is_reproducible_and_batch_independent(pid_wall):

@@ -476,21 +476,27 @@ class CompiledDiagram:
                                  f"in the diagram (blocks: {names})")
         chosen = {name: period
                   for name, _, _, period in self._block_settings() if period}
+        # An error names where the period came from: the block's attribute
+        # (set by the diagram builder, or by hand) or this run's argument.
+        origin = {name: f"the sample_period of block {name!r}"
+                  for name in chosen}
         chosen.update(sample_periods or {})
+        origin.update({name: f"sample_periods[{name!r}]"
+                       for name in sample_periods or {}})
         for name, value in chosen.items():
             if value is None:
                 continue
             if isinstance(value, (bool, np.bool_)) or not isinstance(
                     value, numbers.Real):
                 raise ValueError(
-                    f"sample_periods[{name!r}]: must be a number of "
+                    f"{origin[name]}: must be a number of "
                     f"seconds (0 or None: continuous), got {value!r}")
             if value == 0:
                 continue
             steps = whole_steps(float(value), dt) if value > 0 else None
             if not steps:
                 raise ValueError(
-                    f"sample_periods[{name!r}]: the period {value!r} s must "
+                    f"{origin[name]}: the period {value!r} s must "
                     f"be a positive whole multiple of dt = {dt!r} s")
             every[names.index(name)] = steps
             period[names.index(name)] = float(value)
