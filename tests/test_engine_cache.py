@@ -126,3 +126,33 @@ def test_an_unwritable_cache_compiles_in_a_temporary_directory(
     assert "FLEXFORCE_CACHE_DIR" in warning
     assert list(cache_dir.iterdir()) == []           # no partial file left
     assert not list(fallback.glob("*.tmp"))
+
+
+def test_a_second_process_waits_for_the_compiling_one(tmp_path, capsys):
+    # flock locks one open file against another, in one process as in two:
+    # a thread stands for the process that compiles first.
+    import threading
+    import time
+    holding, release = threading.Event(), threading.Event()
+
+    def first():
+        with codegen.compile_lock(SOURCE, tmp_path, False):
+            holding.set()
+            release.wait(5.0)
+
+    thread = threading.Thread(target=first)
+    thread.start()
+    holding.wait(5.0)
+    threading.Timer(0.5, release.set).start()
+    start = time.perf_counter()
+    with codegen.compile_lock(SOURCE, tmp_path, True):
+        waited = time.perf_counter() - start
+    thread.join()
+    assert waited > 0.4
+    assert "another process is compiling this diagram; waiting" in \
+        capsys.readouterr().err
+    # Once the source is loaded here, nothing waits.
+    codegen._MODULES[hashlib.sha256(SOURCE.encode()).hexdigest()[:20]] = None
+    with codegen.compile_lock(SOURCE, tmp_path, True):
+        pass
+    assert capsys.readouterr().err == ""

@@ -21,6 +21,11 @@ import sys
 import tempfile
 from pathlib import Path
 
+try:
+    import fcntl
+except ImportError:       # Windows: no lock, each process compiles
+    fcntl = None
+
 import numba
 import numpy as np
 
@@ -346,6 +351,37 @@ def generate_source(system, blocks, groups, digests):
 
 _MODULES = {}
 _TEMPORARY = []   # this process's stand-in for an unwritable cache
+
+
+@contextlib.contextmanager
+def compile_lock(source, cache_dir, announce):
+    """Hold the lock of `source`'s diagram in `cache_dir` while it compiles.
+
+    Processes that start the same diagram at once (a sweep's workers, runs
+    started together) would each compile all of it; with the lock, the
+    later ones wait for the first and then load its machine code. No lock
+    where the diagram is already loaded in this process, where ``fcntl``
+    is missing (Windows) or where the directory takes no lock file.
+    """
+    digest = hashlib.sha256(source.encode()).hexdigest()[:20]
+    handle = None
+    if digest not in _MODULES and fcntl is not None:
+        with contextlib.suppress(OSError):
+            Path(cache_dir).mkdir(parents=True, exist_ok=True)
+            handle = open(Path(cache_dir) / f"diagram_{digest}.lock", "a")
+    if handle is None:
+        yield
+        return
+    with handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if announce:
+                print("flexforce engine: another process is compiling this "
+                      "diagram; waiting for it", file=sys.stderr, flush=True)
+            fcntl.flock(handle, fcntl.LOCK_EX)
+        # Closing the file releases the lock, here or at the process's end.
+        yield
 
 
 def load_module(source, cache_dir, announce, check):

@@ -15,8 +15,8 @@ import numpy as np
 
 from flexforce.blocks.params import check_keys, whole_steps
 
-from .codegen import (REPORT_SIZE, cache_directory, generate_source,
-                      import_module_file, load_module)
+from .codegen import (REPORT_SIZE, cache_directory, compile_lock,
+                      generate_source, import_module_file, load_module)
 from .graph import (blocks_of, check_block, csr, evaluation_order,
                     source_digests)
 from .helpers import stop_helpers
@@ -78,16 +78,20 @@ def compile_diagram(system, *, cache_dir=None, announce=True, helpers=None,
         b.system.update_kernel for b in blocks if b.system.nstates]
     source, loops = generate_source(system, blocks, groups,
                                      source_digests(kernels))
-    module, in_process = load_module(
-        source, cache_dir or cache_directory(), announce,
-        check=lambda: (compile_kernels(kernels, helpers, prefetch),
-                       [check_block(block) for block in blocks]))
-    # Helpers started ahead of a compilation that the cache made needless.
-    stop_helpers()
-    compiled = CompiledDiagram(system, blocks, groups, loops, module, source,
-                               kernels)
-    if not in_process:
-        compiled._load_machine_code(kernels)
+    cache_dir = cache_dir or cache_directory()
+    # Until the loop's machine code is in numba's cache: a process that
+    # waits for the lock then loads it.
+    with compile_lock(source, cache_dir, announce):
+        module, in_process = load_module(
+            source, cache_dir, announce,
+            check=lambda: (compile_kernels(kernels, helpers, prefetch),
+                           [check_block(block) for block in blocks]))
+        # Helpers started ahead of a compilation the cache made needless.
+        stop_helpers()
+        compiled = CompiledDiagram(system, blocks, groups, loops, module,
+                                   source, kernels)
+        if not in_process:
+            compiled._load_machine_code(kernels)
     compiled.compile_time = time.perf_counter() - start
     stats = module.simulate_member.stats
     compiled.from_cache = in_process or (
