@@ -16,7 +16,40 @@ obs_gain, stc_phi; KEY[i] for joint i of a per-joint one):
   KEY=log:START:STOP:COUNT   logarithmic grid
   KEY=V1,V2,...              these values (or choices: stc_sign=sat,fuzzy)
   KEY=START:STOP             a range, with --samples
+with --diagram MODULE:FUNCTION, KEY may also be a key of that diagram's
+blocks that the scenario does not have (a sensor's lpf_time_constant)
 """
+
+
+def _load_factory(text):
+    """The function that ``--diagram MODULE:FUNCTION`` names."""
+    import importlib
+
+    from .errors import FlexforceError
+
+    module_name, _, name = text.partition(":")
+    if not (module_name and name):
+        raise FlexforceError(f"--diagram {text}: expected MODULE:FUNCTION, "
+                             f"e.g. mysensors:lowpass_diagram")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as error:
+        found = "" if not isinstance(error, ImportError) else \
+            " (is its folder on sys.path? set PYTHONPATH)"
+        raise FlexforceError(f"--diagram {text}: cannot import "
+                             f"{module_name}: {type(error).__name__}: "
+                             f"{error}{found}") from None
+    factory = module
+    for part in name.split("."):
+        factory = getattr(factory, part, None)
+        if factory is None:
+            raise FlexforceError(f"--diagram {text}: module {module_name} "
+                                 f"has no {name}")
+    if not callable(factory):
+        raise FlexforceError(f"--diagram {text}: {module_name}.{name} is "
+                             f"not callable ({type(factory).__name__}); "
+                             f"name a function diagram(scenario)")
+    return factory
 
 
 def _cmd_sweep(args):
@@ -28,6 +61,7 @@ def _cmd_sweep(args):
 
     if args.samples is None and args.sampler is not None:
         raise FlexforceError("--sampler needs --samples N")
+    factory = _load_factory(args.diagram) if args.diagram else None
     scenario = load_scenario(args.scenario)
     space = Space(args.param or [], samples=args.samples, seed=args.seed,
                   sampler=args.sampler or "lhs")
@@ -36,7 +70,7 @@ def _cmd_sweep(args):
             scenario, space, args.out, workers=args.workers, dask=args.dask,
             chunk_size=args.chunk_size or DEFAULT_CHUNK_SIZE,
             resume=args.resume, overwrite=args.overwrite, horizon=args.horizon,
-            progress=not args.quiet)
+            progress=not args.quiet, diagram=factory)
     except KeyboardInterrupt:
         print(f"\nflexforce: interrupted; the completed chunks are in "
               f"{args.out}; continue with --resume", file=sys.stderr)
@@ -191,6 +225,12 @@ def register(commands):
                        help="seed of the samples (default 0)")
     sweep.add_argument("--sampler", choices=("lhs", "random"),
                        help="Latin hypercube (default) or random samples")
+    sweep.add_argument("--diagram", metavar="MODULE:FUNCTION",
+                       help="run the points on the diagram that "
+                            "FUNCTION(scenario) builds (a module-level "
+                            "function, importable here and on the "
+                            "workers); its blocks' keys are sweepable "
+                            "too (default: the paper's diagram)")
     sweep.add_argument("--horizon", type=positive_float,
                        help="simulated time of each point, s (default: the "
                             "scenario's)")

@@ -11,6 +11,13 @@ Chunks run in this process, in local worker processes, or on a Dask
 cluster; each completed chunk is committed at once, so an interrupted
 sweep resumes where it stopped.
 
+The points run on the scenario's own diagram,
+:func:`~flexforce.diagrams.hybrid.hybrid_force_position`, or on the
+diagram that ``diagram=factory`` builds, ``factory(scenario)``: a
+module-level function, so that worker processes and Dask workers import
+it by name (a sensor block of your own, a replacement controller). Its
+blocks' keys that the scenario does not have are then sweepable too.
+
 Each point gets a status:
 
 ``diverged``
@@ -53,6 +60,7 @@ import concurrent.futures
 import dataclasses
 import importlib.metadata
 import importlib.util
+import pickle
 import re
 import sys
 import tempfile
@@ -66,11 +74,11 @@ from .errors import FlexforceError
 from .metrics import contact_lost_at
 from .run import scenario_metrics
 from .sweep_space import PointBuilder, Space
-from .sweep_store import SweepStore, load_sweep
+from .sweep_store import DEFAULT_DIAGRAM, SweepStore, load_sweep
 
-__all__ = ["sweep", "run_sweep", "run_chunk", "classify", "SweepSummary",
-           "Progress", "STATUSES", "DEFAULT_CHUNK_SIZE", "END_WINDOW_S",
-           "UNSTABLE_FORCE_FRACTION", "UNSTABLE_FORCE_FLOOR_N",
+__all__ = ["sweep", "run_sweep", "run_chunk", "classify", "factory_name",
+           "SweepSummary", "Progress", "STATUSES", "DEFAULT_CHUNK_SIZE",
+           "END_WINDOW_S", "UNSTABLE_FORCE_FRACTION", "UNSTABLE_FORCE_FLOOR_N",
            "UNSTABLE_GROWTH"]
 
 STATUSES = ("ok", "unstable", "diverged")
@@ -180,12 +188,81 @@ def classify(result, scenario):
 _PROCESS_CACHE = {}
 
 
-def _prepared(scenario):
-    digest = scenario.digest()
+def factory_name(diagram):
+    """``"module:qualname"`` of a diagram factory, checked.
+
+    Parameters
+    ----------
+    diagram : callable or None
+        ``diagram(scenario) -> control.InterconnectedSystem``; None for
+        :func:`~flexforce.diagrams.hybrid.hybrid_force_position`.
+
+    Returns
+    -------
+    str
+        What the sweep's folder records, e.g.
+        ``"flexforce.diagrams.hybrid:hybrid_force_position"``.
+
+    Raises
+    ------
+    FlexforceError
+        For anything but a module-level function: worker processes and
+        Dask workers get it pickled by reference, module and name, so a
+        lambda, a function defined inside another or a callable object is
+        refused before any run.
+    """
+    if diagram is None:
+        return DEFAULT_DIAGRAM
+    if not callable(diagram):
+        raise FlexforceError(f"diagram: must be a function diagram(scenario) "
+                             f"-> control.InterconnectedSystem, got "
+                             f"{type(diagram).__name__} {diagram!r}")
+    module = getattr(diagram, "__module__", None)
+    qualname = getattr(diagram, "__qualname__", None)
+    shown = f"{module}:{qualname}" if module and qualname else repr(diagram)
+    found = None
+    if isinstance(module, str) and isinstance(qualname, str) and \
+            "<" not in qualname:
+        found = sys.modules.get(module)
+        for part in qualname.split("."):
+            found = getattr(found, part, None)
+    if found is not diagram:
+        raise FlexforceError(
+            f"diagram: {shown} is not a module-level function; worker "
+            f"processes and Dask workers import the diagram factory by "
+            f"module and name, so define it with def at the top level of a "
+            f"module (not a lambda, a nested function or a callable object)")
+    try:
+        pickle.dumps(diagram)
+    except (pickle.PicklingError, TypeError, AttributeError) as error:
+        raise FlexforceError(f"diagram: {shown} cannot be pickled by "
+                             f"reference ({error})") from None
+    return f"{module}:{qualname}"
+
+
+def _build(diagram, scenario):
+    """The diagram of `scenario` that the factory builds, checked."""
+    import control
+    built = diagram(scenario)
+    if not isinstance(built, control.InterconnectedSystem):
+        raise FlexforceError(
+            f"diagram: {factory_name(diagram)}(scenario) returned "
+            f"{type(built).__name__}, not a control.InterconnectedSystem")
+    return built
+
+
+def _prepared(scenario, diagram=None):
+    if diagram is hybrid_force_position:
+        diagram = None
+    digest = (scenario.digest(), factory_name(diagram))
     cached = _PROCESS_CACHE.get(digest)
     if cached is None:
         _PROCESS_CACHE.clear()
-        cached = (hybrid_force_position(scenario), PointBuilder(scenario))
+        if diagram is None:
+            cached = (hybrid_force_position(scenario), PointBuilder(scenario))
+        else:
+            built = _build(diagram, scenario)
+            cached = (built, PointBuilder(scenario, built, digest[1]))
         _PROCESS_CACHE[digest] = cached
     return cached
 
@@ -200,7 +277,7 @@ def _default_runner():
     return simulate_batch
 
 
-def run_chunk(scenario, points, runner=None):
+def run_chunk(scenario, points, runner=None, diagram=None):
     """Run one chunk of points and compute their rows.
 
     Parameters
@@ -219,6 +296,10 @@ def run_chunk(scenario, points, runner=None):
         member from the initial state of that member's params: the
         switching filter's initial ``S = beta e + e'`` depends on the
         gains, the start pose on the circle and the plant.
+    diagram : callable, optional
+        The module-level factory ``diagram(scenario)`` of the points'
+        diagram; :func:`~flexforce.diagrams.hybrid.hybrid_force_position`
+        by default.
 
     Returns
     -------
@@ -226,7 +307,7 @@ def run_chunk(scenario, points, runner=None):
         Per point: ``point``, ``values``, ``metrics``, ``status``,
         ``reason``.
     """
-    diagram, builder = _prepared(scenario)
+    diagram, builder = _prepared(scenario, diagram)
     built = [builder.build(values) for _, values in points]
     run = runner or _default_runner()
     results = run(diagram, scenario, params=[params for _, params in built],
@@ -252,18 +333,18 @@ def run_chunk(scenario, points, runner=None):
     return rows
 
 
-def _inline(scenario, chunks, runner):
+def _inline(scenario, chunks, runner, diagram):
     for chunk in chunks:
-        yield run_chunk(scenario, chunk, runner)
+        yield run_chunk(scenario, chunk, runner, diagram)
 
 
-def _processes(scenario, chunks, runner, workers):
+def _processes(scenario, chunks, runner, diagram, workers):
     import multiprocessing
     # spawn, not fork: the parent may hold numba's or Dask's threads.
     pool = concurrent.futures.ProcessPoolExecutor(
         workers, mp_context=multiprocessing.get_context("spawn"))
     try:
-        futures = [pool.submit(run_chunk, scenario, chunk, runner)
+        futures = [pool.submit(run_chunk, scenario, chunk, runner, diagram)
                    for chunk in chunks]
         for future in concurrent.futures.as_completed(futures):
             yield future.result()
@@ -271,7 +352,7 @@ def _processes(scenario, chunks, runner, workers):
         pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _dask(scenario, chunks, runner, dask):
+def _dask(scenario, chunks, runner, diagram, dask):
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -291,7 +372,7 @@ def _dask(scenario, chunks, runner, dask):
         try:
             shared = client.scatter(scenario, broadcast=True)
             futures = [client.submit(run_chunk, shared, chunk, runner,
-                                     pure=False) for chunk in chunks]
+                                     diagram, pure=False) for chunk in chunks]
             for future in as_completed(futures):
                 yield future.result()
         except Exception as error:
@@ -479,13 +560,16 @@ class SweepSummary:
 
 def run_sweep(scenario, space, out_dir, *, runner=None, workers=1, dask=None,
               chunk_size=DEFAULT_CHUNK_SIZE, resume=False, overwrite=False,
-              horizon=None, progress=True):
+              horizon=None, progress=True, diagram=None):
     """Run a sweep into ``out_dir/sweep.sqlite``; see :func:`sweep`.
 
     Returns
     -------
     SweepSummary
     """
+    if diagram is hybrid_force_position:
+        diagram = None
+    source = factory_name(diagram)
     if not isinstance(space, Space):
         space = Space(space)
     if horizon is not None:
@@ -499,7 +583,12 @@ def run_sweep(scenario, space, out_dir, *, runner=None, workers=1, dask=None,
     if dask is not None and workers > 1:
         raise FlexforceError("--workers and --dask: choose one (the Dask "
                              "cluster has its own workers)")
-    PointBuilder(scenario).check(space)
+    if diagram is None:
+        PointBuilder(scenario).check(space)
+    else:
+        # Built here too, to check the space against its blocks; an inline
+        # sweep reuses it.
+        _prepared(scenario, diagram)[1].check(space)
     from .engine import check_horizon
     try:
         check_horizon(scenario.task.horizon, scenario.solver.dt)
@@ -507,7 +596,7 @@ def run_sweep(scenario, space, out_dir, *, runner=None, workers=1, dask=None,
         raise FlexforceError(str(error)) from None
     points = space.points()
     store = SweepStore(out_dir, scenario, space, resume=resume,
-                       overwrite=overwrite)
+                       overwrite=overwrite, diagram=source)
     try:
         stored = store.stored_points()
         pending = [(i, dict(zip(space.names, values)))
@@ -517,12 +606,12 @@ def run_sweep(scenario, space, out_dir, *, runner=None, workers=1, dask=None,
         bar = Progress(len(points), len(stored), enabled=progress)
         start = time.perf_counter()
         if dask is not None:
-            backend = _dask(scenario, chunks, runner, dask)
+            backend = _dask(scenario, chunks, runner, diagram, dask)
         elif workers > 1 and len(chunks) > 1:
-            backend = _processes(scenario, chunks, runner,
+            backend = _processes(scenario, chunks, runner, diagram,
                                  min(workers, len(chunks)))
         else:
-            backend = _inline(scenario, chunks, runner)
+            backend = _inline(scenario, chunks, runner, diagram)
         try:
             for rows in backend:
                 store.write_chunk(rows)
@@ -541,7 +630,7 @@ def run_sweep(scenario, space, out_dir, *, runner=None, workers=1, dask=None,
 
 def sweep(scenario, space, out_dir=None, runner=None, workers=1, dask=None,
           chunk_size=DEFAULT_CHUNK_SIZE, resume=False, overwrite=False,
-          horizon=None, progress=True):
+          horizon=None, progress=True, diagram=None):
     """Run every point of a space and return the table of results.
 
     Parameters
@@ -578,6 +667,17 @@ def sweep(scenario, space, out_dir=None, runner=None, workers=1, dask=None,
         Simulated time of each point, s; the scenario's by default.
     progress : bool, optional
         Show points done, rate and ETA on stderr.
+    diagram : callable, optional
+        ``diagram(scenario) -> control.InterconnectedSystem``, the diagram
+        the points run on;
+        :func:`~flexforce.diagrams.hybrid.hybrid_force_position` by
+        default. A module-level function (worker processes and Dask
+        workers import it by module and name; a lambda or a nested
+        function is refused). The keys of its blocks that the scenario
+        does not have are sweepable too (each value checked by the block's
+        ``block_params``, or numeric for a block without them), and change
+        the points' flat params only; the folder records the factory's
+        ``module:qualname``, and a resume with another factory is refused.
 
     Returns
     -------
@@ -589,7 +689,8 @@ def sweep(scenario, space, out_dir=None, runner=None, workers=1, dask=None,
     ------
     FlexforceError
         A bad space (an unknown key, a bad spec, a value that the block
-        refuses), or an output folder that holds another sweep.
+        refuses), a `diagram` that is not a module-level function, or an
+        output folder that holds another sweep.
     """
     if importlib.util.find_spec("pandas") is None:
         # Fail before the runs, not after them.
@@ -598,7 +699,7 @@ def sweep(scenario, space, out_dir=None, runner=None, workers=1, dask=None,
                              "and the SQLite file)")
     options = dict(runner=runner, workers=workers, dask=dask,
                    chunk_size=chunk_size, resume=resume, overwrite=overwrite,
-                   horizon=horizon, progress=progress)
+                   horizon=horizon, progress=progress, diagram=diagram)
     if out_dir is None:
         with tempfile.TemporaryDirectory(prefix="flexforce-sweep-") as folder:
             run_sweep(scenario, space, folder, **options)

@@ -28,6 +28,12 @@ sweeping ``plant_joint_stiffness`` also changes the controller's model);
 a key that the scenario fills from shared values (``force_env_stiffness``,
 ``stc_joint_stiffness``, ...) overrides that block alone, for model
 mismatch.
+
+A sweep of a diagram of your own (``sweep(..., diagram=factory)``) also
+takes the keys of that diagram's blocks that the scenario does not have (a
+sensor's ``lpf_time_constant``): such a value changes the point's flat
+params only, and the block's ``block_params`` check it, as the scenario's
+blocks check theirs.
 """
 
 from __future__ import annotations
@@ -351,10 +357,12 @@ def _spec_from_item(name, value):
 
 @dataclasses.dataclass(frozen=True)
 class _Slot:
-    block: str           # key of Scenario.block_params()
+    block: str           # key of Scenario.block_params(), or a block's name
     field: str           # dataclass field of that block's params
     table: object        # the Scenario field holding it; None if derived
-    value: object        # the scenario's value
+    value: object        # the scenario's value (the diagram's, if extra)
+    extra: bool = False  # a key of the diagram's blocks, not the scenario's
+    params: object = None   # the extra block's BlockParams, if it has them
 
 
 def _numeric(value):
@@ -397,10 +405,22 @@ class PointBuilder:
     ----------
     scenario : Scenario
         The sweep's base scenario.
+    diagram : control.InterconnectedSystem, optional
+        The diagram the points run on, when it is not the scenario's own
+        (:func:`~flexforce.diagrams.hybrid.hybrid_force_position`): the
+        keys of its blocks that the scenario does not have become
+        sweepable, a swept key goes to the params whenever its value
+        differs from the diagram's (a replacement block may run with its
+        own), and keys that no block of the diagram takes are left out of
+        the params.
+    source : str, optional
+        How errors name the diagram (``"module:function"``).
     """
 
-    def __init__(self, scenario):
+    def __init__(self, scenario, diagram=None, source=None):
         self.scenario = scenario
+        self.diagram = diagram
+        self.source = source or "the diagram"
         self.blocks = scenario.block_params()
         tables = {}
         for table in Scenario.TABLES:
@@ -415,6 +435,32 @@ class PointBuilder:
                     block, field.name,
                     None if table is None or field.name in derived else table,
                     getattr(params, field.name))
+        if diagram is not None:
+            self._add_diagram_slots(diagram)
+
+    def _add_diagram_slots(self, diagram):
+        from flexforce.blocks.params import BlockParams
+        self.values = {}
+        for system in diagram.syslist:
+            self.values.update(system.params)
+        self.values.update(diagram.params)
+        self.keys = set(self.values)
+        for system in diagram.syslist:
+            params = getattr(system, "block_params", None)
+            if isinstance(params, BlockParams):
+                for field in dataclasses.fields(params):
+                    key = params.key(field.name)
+                    if key not in self.slots:
+                        self.slots[key] = _Slot(
+                            system.name, field.name, None,
+                            self.values.get(key, getattr(params, field.name)),
+                            extra=True, params=params)
+            else:
+                for key, value in system.params.items():
+                    if key not in self.slots:
+                        self.slots[key] = _Slot(
+                            system.name, key, None,
+                            self.values.get(key, value), extra=True)
 
     def check(self, space):
         """Check every spec of `space` against the scenario.
@@ -437,10 +483,17 @@ class PointBuilder:
                 close = difflib.get_close_matches(spec.key, keys, 3)
                 hint = f"; did you mean {', '.join(close)}?" if close \
                     else "."
+                where = "this scenario" if self.diagram is None else \
+                    f"this scenario or of the blocks of {self.source}"
                 raise FlexforceError(
                     f"--param {spec.text}: {spec.key} is not a parameter of "
-                    f"this scenario{hint} Keys (KEY[i] for joint i of a "
+                    f"{where}{hint} Keys (KEY[i] for joint i of a "
                     f"per-joint one): {_grouped(keys)}")
+            if self.diagram is not None and spec.key not in self.keys:
+                raise FlexforceError(
+                    f"--param {spec.text}: no block of {self.source} takes "
+                    f"{spec.key} (a parameter of the scenario): sweeping it "
+                    f"would change nothing")
             value = slot.value
             numeric = _numeric(value)
             if isinstance(value, str):
@@ -477,7 +530,7 @@ class PointBuilder:
             for v in values:
                 try:
                     point, _ = self.build({spec.name: v})
-                    if slot.block == "reference":
+                    if slot.block == "reference" and not slot.extra:
                         _check_reachable(point)
                 except ValueError as error:
                     raise FlexforceError(f"--param {spec.text}: "
@@ -509,7 +562,10 @@ class PointBuilder:
             what the point's metrics are computed with.
         params : dict
             Flat params that turn the base diagram into the point's: every
-            key whose block value differs from the base's.
+            key whose block value differs from the base's. With a
+            `diagram`, also every swept key whose value differs from the
+            diagram's and every swept key of a block the scenario does not
+            have, and only keys that a block of the diagram takes.
 
         Raises
         ------
@@ -532,10 +588,13 @@ class PointBuilder:
                 vector[int(index)] = value
                 value = vector
             by_key[key] = value
-        changes, overrides = {}, {}
+        changes, overrides, extras = {}, {}, {}
         for key, value in by_key.items():
             slot = self.slots[key]
-            if slot.table is None:
+            if slot.extra:
+                extras[key] = value if slot.params is None else getattr(
+                    slot.params.updated({key: value}), slot.field)
+            elif slot.table is None:
                 block = self.blocks[slot.block]
                 overrides[key] = getattr(block.updated({key: value}),
                                          slot.field)
@@ -556,7 +615,30 @@ class PointBuilder:
                     params[base.key(field.name)] = getattr(point_params,
                                                            field.name)
         params.update(overrides)
+        if self.diagram is not None:
+            blocks = scenario.block_params()
+            for key in by_key:
+                slot = self.slots[key]
+                if key in params or slot.extra:
+                    continue
+                value = getattr(blocks[slot.block], slot.field)
+                if _unequal(value, self.values.get(key)):
+                    # The diagram runs another value (a replacement
+                    # block's own): the point's must reach it.
+                    params[key] = value
+            params = {key: value for key, value in params.items()
+                      if key in self.keys}
+            params.update(extras)
         return scenario, params
+
+
+def _unequal(a, b):
+    if a is b:
+        return False
+    try:
+        return not np.array_equal(np.asarray(a), np.asarray(b))
+    except (TypeError, ValueError):
+        return True
 
 
 def _differs(base, other, field):

@@ -17,7 +17,9 @@ Table ``points``, one row per point:
 
 ``wall_time_s`` is one of the metrics: the point's share of its batch.
 Table ``sweep`` holds key/value text: both hashes, the scenario as TOML,
-the space as JSON, the parameter columns, the creation time.
+the space as JSON, the parameter columns, the diagram factory
+(``diagram``: its ``module:qualname``, :data:`DEFAULT_DIAGRAM` unless the
+sweep was given one), the creation time.
 
 Each chunk of points is written in one transaction, in WAL mode with full
 synchronisation: a process killed at any moment (SIGKILL included) leaves
@@ -39,10 +41,14 @@ from .errors import FlexforceError
 from .metrics import METRIC_KEYS
 
 __all__ = ["SweepStore", "load_sweep", "read_points", "write_csv",
-           "DATABASE", "JOINT_METRIC_KEYS", "TEXT_METRIC_KEYS",
-           "metric_columns"]
+           "DATABASE", "DEFAULT_DIAGRAM", "JOINT_METRIC_KEYS",
+           "TEXT_METRIC_KEYS", "metric_columns"]
 
 DATABASE = "sweep.sqlite"
+
+DEFAULT_DIAGRAM = "flexforce.diagrams.hybrid:hybrid_force_position"
+"""The diagram factory of a sweep given none (and of a folder that records
+none, from before sweeps took one)."""
 
 JOINT_METRIC_KEYS = (
     "joint_error_rms_rad", "motor_error_rms_rad", "observer_error_max_rad",
@@ -105,17 +111,21 @@ class SweepStore:
         Continue a sweep of the same scenario and space.
     overwrite : bool, optional
         Delete a database that holds anything else, and start again.
+    diagram : str, optional
+        The ``module:qualname`` of the sweep's diagram factory;
+        :data:`DEFAULT_DIAGRAM` by default.
 
     Raises
     ------
     FlexforceError
-        When the folder holds a sweep of another scenario or space, or the
+        When the folder holds a sweep of another scenario, space or
+        diagram factory, or the
         same sweep without `resume`, or another process is writing it; for
         `resume` and `overwrite` together.
     """
 
     def __init__(self, directory, scenario, space, resume=False,
-                 overwrite=False):
+                 overwrite=False, diagram=None):
         if resume and overwrite:
             raise FlexforceError("--resume and --overwrite (resume=, "
                                  "overwrite=): choose one; the first "
@@ -129,6 +139,7 @@ class SweepStore:
             self.scenario_hash = scenario.digest()
             self.horizon = scenario.task.horizon
             self.space_hash = space.digest()
+            self.diagram = diagram or DEFAULT_DIAGRAM
             self.space_description = space.describe()
             self.names = space.names
             clashes = set(self.names) & set(metric_columns()) | (
@@ -178,6 +189,7 @@ class SweepStore:
             "scenario": scenario.to_toml(),
             "space": json.dumps(space.describe()),
             "parameters": json.dumps(self.names),
+            "diagram": self.diagram,
             "point_count": str(len(space)),
             "horizon_s": repr(scenario.task.horizon),
             "created": datetime.datetime.now(datetime.timezone.utc)
@@ -208,6 +220,11 @@ class SweepStore:
                 f"{meta.get('space_hash')}; this one is "
                 f"{_space_text(self.space_description)}, hash "
                 f"{self.space_hash})")
+        stored_diagram = meta.get("diagram", DEFAULT_DIAGRAM)
+        if stored_diagram != self.diagram:
+            differences.append(
+                f"another diagram factory ({stored_diagram}; this one is "
+                f"{self.diagram})")
         if differences:
             raise FlexforceError(
                 f"{self.path} holds a sweep of {' and of '.join(differences)}"

@@ -42,6 +42,13 @@ from flexforce.diagrams.scenario import default_scenario, scenario_from_dict
 
 pd = pytest.importorskip("pandas")
 
+# examples/compiled_sensor.py, imported as the examples import flexforce: a
+# module on sys.path (spawned worker processes get the same sys.path).
+EXAMPLES = str(Path(__file__).resolve().parent.parent / "examples")
+if EXAMPLES not in sys.path:
+    sys.path.insert(0, EXAMPLES)
+import compiled_sensor  # noqa: E402
+
 SYNTHETIC_HORIZON = 3.0
 SYNTHETIC_SPACE = ["stc_beta=10:200:4", "stc_alpha=log:60:6000:3",
                    "force_kp=0.5,1"]
@@ -858,3 +865,190 @@ def test_a_dask_scheduler_that_cannot_unpickle_the_tasks_is_reported(
         f"the Dask scheduler at {address} cannot import "
         f"flexforce_is_not_installed_here (No module named "
         f"'flexforce_is_not_installed_here'); install flexforce ")
+
+
+# -- diagrams of one's own -------------------------------------------------
+
+def lowpass_diagram(scenario):
+    """The paper's diagram with the example's low-pass force sensor."""
+    return compiled_sensor.filtered_diagram(
+        scenario, compiled_sensor.lowpass_force_sensor())
+
+
+def slow_controller_diagram(scenario):
+    """The paper's diagram with a controller that runs alpha = 300, not the
+    scenario's 600."""
+    from flexforce.blocks.super_twisting import super_twisting
+    controller = super_twisting(scenario.block_params()["controller"],
+                                alpha=300.0)
+    return hybrid_force_position(scenario, replace={"controller": controller})
+
+
+SEEN_PARAMS = []
+
+
+def recording_runner(diagram, scenario, params, horizon=None):
+    """The synthetic runner, keeping the params it gets in SEEN_PARAMS."""
+    SEEN_PARAMS.extend(params)
+    return synthetic_runner(diagram, scenario, params, horizon)
+
+
+def _short(scenario, horizon):
+    return scenario.replace(task=dataclasses.replace(
+        scenario.task, horizon=horizon, settling_time=horizon / 2))
+
+
+def test_a_sweep_of_a_block_of_ones_own_gives_the_batch_of_its_diagram(
+        tmp_path):
+    from flexforce.analysis.simulate import simulate_batch
+    base = _short(default_scenario(), 0.02)
+    taus = [1e-3, 1e-2]
+    table = sweep(base, [f"lpf_time_constant={taus[0]:g},{taus[1]:g}"],
+                  tmp_path, diagram=lowpass_diagram, progress=False)
+    assert table.attrs["diagram"] == "test_sweep:lowpass_diagram"
+    runs = simulate_batch(lowpass_diagram(base), base,
+                          [{"lpf_time_constant": tau} for tau in taus])
+    assert list(table["lpf_time_constant"]) == taus
+    for point, run in enumerate(runs):
+        row = table.loc[point]
+        assert row["status"] == classify(run, base)[0]
+        assert row["scenario_hash"] == base.digest()
+        metrics = scenario_metrics(run, base)
+        assert metrics["force_error_rms_N_pre"] is not None
+        for key, value in metrics.items():
+            if key in ("wall_time_s", "engine", "solver"):
+                continue
+            stored = [row[f"{key}[{j}]"] for j in range(3)] \
+                if key in JOINT_METRIC_KEYS else row[key]
+            if value is None:
+                assert np.all(pd.isna(stored)), key
+            else:
+                np.testing.assert_array_equal(stored, value, err_msg=key)
+    # The time constant changes the force the PI reads.
+    assert table.loc[0, "force_error_rms_N_pre"] != \
+        table.loc[1, "force_error_rms_N_pre"]
+
+
+def test_a_block_of_ones_own_checks_the_swept_values_before_any_run(
+        tmp_path):
+    def runner(*args, **kwargs):
+        raise AssertionError("a bad space reached the runner")
+    with pytest.raises(FlexforceError, match=r"^--param lpf_time_constant="
+                       r"-1,0.001: lpf_time_constant: must be > 0, got -1"):
+        run_sweep(default_scenario(), Space(["lpf_time_constant=-1,0.001"]),
+                  tmp_path, runner=runner, diagram=lowpass_diagram,
+                  progress=False)
+    with pytest.raises(FlexforceError, match="lpf_bias takes finite numbers"):
+        run_sweep(default_scenario(), Space(["lpf_bias=0,x"]), tmp_path,
+                  runner=runner, diagram=lowpass_diagram, progress=False)
+    with pytest.raises(FlexforceError, match="lpf_bogus is not a parameter "
+                       "of this scenario or of the blocks of test_sweep:"
+                       "lowpass_diagram; did you mean lpf_bias"):
+        run_sweep(default_scenario(), Space(["lpf_bogus=1,2"]), tmp_path,
+                  runner=runner, diagram=lowpass_diagram, progress=False)
+    # Without the diagram, the sensor's key is not there.
+    with pytest.raises(FlexforceError, match="lpf_time_constant is not a "
+                       "parameter of this scenario"):
+        run_sweep(default_scenario(), Space(["lpf_time_constant=1e-3"]),
+                  tmp_path, runner=runner, progress=False)
+    assert not (tmp_path / "sweep.sqlite").exists()
+
+
+def test_a_diagram_factory_must_be_a_module_level_function(tmp_path):
+    def nested(scenario):
+        return lowpass_diagram(scenario)
+    factories = [(lambda scenario: lowpass_diagram(scenario), "<lambda>"),
+                 (nested, "nested"),
+                 (functools.partial(lowpass_diagram), "partial")]
+    for factory, named in factories:
+        with pytest.raises(FlexforceError, match=r"^diagram: .*is not a "
+                                                 r"module-level function"
+                           ) as raised:
+            sweep(default_scenario(), ["lpf_time_constant=1e-3,2e-3"],
+                  tmp_path, runner=synthetic_runner, diagram=factory,
+                  progress=False)
+        assert named in str(raised.value)
+    with pytest.raises(FlexforceError, match="diagram: must be a function"):
+        sweep(default_scenario(), ["stc_beta=40,60"], tmp_path,
+              runner=synthetic_runner, diagram="lowpass_diagram",
+              progress=False)
+    assert not (tmp_path / "sweep.sqlite").exists()
+
+
+def test_resume_with_another_diagram_factory_is_refused(tmp_path):
+    options = dict(runner=synthetic_runner, horizon=SYNTHETIC_HORIZON,
+                   progress=False)
+    space = ["stc_beta=40,60,80"]
+    local = sweep(default_scenario(), space, tmp_path / "local",
+                  diagram=lowpass_diagram, **options)
+    # Worker processes import the factory by name and give the same rows.
+    workers = sweep(default_scenario(), space, tmp_path / "workers",
+                    diagram=lowpass_diagram, workers=2, chunk_size=2,
+                    **options)
+    pd.testing.assert_frame_equal(without_wall_time(workers),
+                                  without_wall_time(local))
+    with pytest.raises(FlexforceError, match=r"holds a sweep of another "
+                       r"diagram factory \(test_sweep:lowpass_diagram; this "
+                       r"one is flexforce.diagrams.hybrid:"
+                       r"hybrid_force_position\)"):
+        sweep(default_scenario(), space, tmp_path / "local", resume=True,
+              **options)
+    with pytest.raises(FlexforceError, match="another diagram factory"):
+        sweep(default_scenario(), space, tmp_path / "local", resume=True,
+              diagram=slow_controller_diagram, **options)
+    resumed = sweep(default_scenario(), space, tmp_path / "local",
+                    resume=True, diagram=lowpass_diagram, **options)
+    assert len(resumed) == 3
+    # A sweep of the default diagram records it, and resumes without it.
+    sweep(default_scenario(), space, tmp_path / "default",
+          diagram=hybrid_force_position, **options)
+    assert len(sweep(default_scenario(), space, tmp_path / "default",
+                     resume=True, **options)) == 3
+
+
+def test_a_replacement_block_gets_every_swept_value(tmp_path):
+    # The controller runs alpha = 300; the scenario's 600 must reach it as a
+    # param, and the keys of the scenario stay sweepable.
+    SEEN_PARAMS.clear()
+    sweep(default_scenario(), ["stc_alpha=300,600"], tmp_path,
+          runner=recording_runner, horizon=SYNTHETIC_HORIZON,
+          diagram=slow_controller_diagram, progress=False)
+    assert [set(p) for p in SEEN_PARAMS] == [{"stc_alpha"}] * 2
+    np.testing.assert_array_equal(SEEN_PARAMS[0]["stc_alpha"], [300] * 3)
+    np.testing.assert_array_equal(SEEN_PARAMS[1]["stc_alpha"], [600] * 3)
+
+
+def test_the_command_line_sweeps_a_diagram_of_ones_own(tmp_path, monkeypatch,
+                                                       capsys):
+    import flexforce.analysis.sweep as sweep_module
+    monkeypatch.setattr(cli, "_COMMAND_MODULES",
+                        ("flexforce.analysis.cli_sweep",))
+    monkeypatch.setattr(sweep_module, "_default_runner",
+                        lambda: recording_runner)
+    monkeypatch.delenv("FLEXFORCE_DEBUG", raising=False)
+    SEEN_PARAMS.clear()
+    command = ["sweep", "--param", "lpf_time_constant=1e-3,2e-3",
+               "--horizon", "0.02", "--out", str(tmp_path / "a"), "--quiet"]
+    assert cli.main(command + ["--diagram", "test_sweep:lowpass_diagram"]) \
+        == 0
+    assert "2/2 points" in capsys.readouterr().out
+    assert SEEN_PARAMS == [{"lpf_time_constant": 1e-3},
+                           {"lpf_time_constant": 2e-3}]
+    assert load_sweep(tmp_path / "a").attrs["diagram"] == \
+        "test_sweep:lowpass_diagram"
+    for diagram, message in [
+            ("no_such_module:f", "--diagram no_such_module:f: cannot import "
+             "no_such_module: ModuleNotFoundError: No module named "
+             "'no_such_module' (is its folder on sys.path? set PYTHONPATH)"),
+            ("test_sweep:SYNTHETIC_SPACE", "--diagram test_sweep:"
+             "SYNTHETIC_SPACE: test_sweep.SYNTHETIC_SPACE is not callable "
+             "(list); name a function diagram(scenario)"),
+            ("test_sweep:no_such_function", "--diagram test_sweep:"
+             "no_such_function: module test_sweep has no no_such_function"),
+            ("test_sweep", "--diagram test_sweep: expected MODULE:FUNCTION, "
+             "e.g. mysensors:lowpass_diagram")]:
+        assert cli.main(command[:-3] + ["--out", str(tmp_path / "b"),
+                                        "--diagram", diagram]) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert lines == [f"flexforce: error: {message}"]
+    assert not (tmp_path / "b").exists()
