@@ -1052,3 +1052,40 @@ def test_the_command_line_sweeps_a_diagram_of_ones_own(tmp_path, monkeypatch,
         lines = capsys.readouterr().err.strip().splitlines()
         assert lines == [f"flexforce: error: {message}"]
     assert not (tmp_path / "b").exists()
+
+
+def physical_batch(diagram, scenario, params, horizon=None):
+    """simulate_batch with the true values under the measured names, as
+    the guide shows: the metrics of the wall's force, not the sensor's."""
+    from flexforce.analysis.compare import physical_signals
+    from flexforce.analysis.simulate import simulate_batch
+    return [physical_signals(run) for run in
+            simulate_batch(diagram, scenario, params, horizon=horizon)]
+
+
+def test_a_runner_can_give_the_metrics_of_the_true_force(tmp_path):
+    base = _short(default_scenario(), 0.02)
+    table = sweep(base, ["lpf_bias=0,2"], tmp_path, diagram=lowpass_diagram,
+                  runner=physical_batch, progress=False)
+    runs = physical_batch(lowpass_diagram(base), base,
+                          [{"lpf_bias": 0.0}, {"lpf_bias": 2.0}])
+    for point, run in enumerate(runs):
+        assert "F_measured" in run.signals
+        assert table.loc[point, "force_error_rms_N_pre"] == \
+            scenario_metrics(run, base)["force_error_rms_N_pre"]
+
+
+def test_dask_runs_a_diagram_of_ones_own(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    options = dict(runner=synthetic_runner, horizon=SYNTHETIC_HORIZON,
+                   diagram=lowpass_diagram, progress=False)
+    local = sweep(default_scenario(), ["lpf_time_constant=1e-3"],
+                  tmp_path / "local", **options)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1,
+                                  processes=False,
+                                  dashboard_address=None) as cluster:
+        on_dask = sweep(default_scenario(), ["lpf_time_constant=1e-3"],
+                        tmp_path / "dask", dask=cluster.scheduler_address,
+                        **options)
+    pd.testing.assert_frame_equal(without_wall_time(on_dask),
+                                  without_wall_time(local))
