@@ -402,12 +402,18 @@ def test_a_plain_nonlinear_block_is_refused_with_the_way_out():
         compile_diagram(diagram)
 
 
+def single_block_diagram(block):
+    """`block` alone: its input ``u`` and output ``y`` are the diagram's."""
+    return ct.interconnect([block], inplist=[f"{block.name}.u"],
+                           inputs=["u"], outlist=[f"{block.name}.y"],
+                           outputs=["y"])
+
+
 def test_undeclared_feedthrough_is_caught():
     lying = KernelSystem(GainParams(), update=None, output=gain_output,
                          inputs=["u"], outputs=["y"], name="liar",
                          feedthrough=False)
-    diagram = ct.interconnect([lying], inplist=["liar.u"], inputs=["u"],
-                              outlist=["liar.y"], outputs=["y"])
+    diagram = single_block_diagram(lying)
     with pytest.raises(ValueError, match="'liar'.*feedthrough=True"):
         compile_diagram(diagram)
 
@@ -416,8 +422,7 @@ def test_a_plain_python_kernel_is_named_before_its_source_is_read():
     plain = KernelSystem(GainParams(), update=None,
                          output=lambda t, x, u, p: p[0] * u, inputs=["u"],
                          outputs=["y"], name="plain", feedthrough=True)
-    diagram = ct.interconnect([plain], inplist=["plain.u"], inputs=["u"],
-                              outlist=["plain.y"], outputs=["y"])
+    diagram = single_block_diagram(plain)
     with pytest.raises(TypeError, match=r"block 'plain': its output kernel "
                                         r".* is not a numba-compiled "
                                         r"function"):
@@ -428,8 +433,7 @@ def test_a_kernel_returning_integers_is_refused():
     block = KernelSystem(GainParams(), update=None, output=truncating_output,
                          inputs=["u"], outputs=["y"], name="ints",
                          feedthrough=True)
-    diagram = ct.interconnect([block], inplist=["ints.u"], inputs=["u"],
-                              outlist=["ints.y"], outputs=["y"])
+    diagram = single_block_diagram(block)
     with pytest.raises(ValueError, match=r"block 'ints': its output kernel "
                                          r"returns dtype int64; kernels "
                                          r"return float64 arrays"):
@@ -449,8 +453,7 @@ def test_a_kernel_without_a_source_file_is_refused(monkeypatch):
     block = KernelSystem(GainParams(), update=None, output=module.output,
                          inputs=["u"], outputs=["y"], name="cell",
                          feedthrough=True)
-    diagram = ct.interconnect([block], inplist=["cell.u"], inputs=["u"],
-                              outlist=["cell.y"], outputs=["y"])
+    diagram = single_block_diagram(block)
     with pytest.raises(TypeError, match=r"block 'cell': its output kernel "
                                         r"output is defined in '<string>', "
                                         r"not in a source file"):
