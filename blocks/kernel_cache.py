@@ -29,9 +29,9 @@ from numba.core import caching
 
 __all__ = ["PackageStampLocator", "compiled_sources_digest", "register"]
 
-# numba 0.68 made the cache classes public; earlier releases name them
+_CacheImpl = caching.CacheImpl
+# numba 0.68 made the locator classes public; earlier releases name them
 # with a leading underscore.
-_CacheImpl = getattr(caching, "CacheImpl", None) or caching._CacheImpl
 _UserProvided = (getattr(caching, "UserProvidedCacheLocator", None)
                  or caching._UserProvidedCacheLocator)
 
