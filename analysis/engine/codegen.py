@@ -353,6 +353,11 @@ _MODULES = {}
 _TEMPORARY = []   # this process's stand-in for an unwritable cache
 
 
+def source_digest(data):
+    """The name of a generated source's files: its bytes' SHA-256 prefix."""
+    return hashlib.sha256(data).hexdigest()[:20]
+
+
 @contextlib.contextmanager
 def compile_lock(source, cache_dir, announce):
     """Hold the lock of `source`'s diagram in `cache_dir` while it compiles.
@@ -363,7 +368,7 @@ def compile_lock(source, cache_dir, announce):
     where the diagram is already loaded in this process, where ``fcntl``
     is missing (Windows) or where the directory takes no lock file.
     """
-    digest = hashlib.sha256(source.encode()).hexdigest()[:20]
+    digest = source_digest(source.encode())
     handle = None
     if digest not in _MODULES and fcntl is not None:
         with contextlib.suppress(OSError):
@@ -394,7 +399,7 @@ def load_module(source, cache_dir, announce, check):
     process, with a warning, and its machine code is not kept.
     """
     data = source.encode()
-    digest = hashlib.sha256(data).hexdigest()[:20]
+    digest = source_digest(data)
     if digest in _MODULES:
         return _MODULES[digest], True
     cache_dir = Path(cache_dir)
@@ -487,7 +492,7 @@ def import_module_file(path):
         return _MODULES[digest]
     if not path.is_file():
         raise FileNotFoundError(f"the engine's cache has no {path}")
-    if hashlib.sha256(path.read_bytes()).hexdigest()[:20] != digest:
+    if source_digest(path.read_bytes()) != digest:
         raise FileNotFoundError(
             f"the engine's cache has a damaged {path} (it does not hash to "
             f"its name); compiling the diagram again writes it anew")
