@@ -334,11 +334,11 @@ def simulate_batch(diagram, scenario, params, *, horizon=None, threads=None):
     from .engine import check_horizon
     check_horizon(horizon, solver.dt)
     compiled = compile_for_task(diagram)
+    outputs = engine_outputs(compiled)
     starts = []
     for index, member in enumerate(params):
         try:
-            starts.append(initial_state(diagram, scenario, member,
-                                        engine_outputs(compiled)))
+            starts.append(initial_state(diagram, scenario, member, outputs))
         except ValueError as error:
             message = str(error).removeprefix("params: ")
             raise ValueError(f"params[{index}]: {message}") from None
