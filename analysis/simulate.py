@@ -9,6 +9,7 @@ same uniform grid.
 
 from __future__ import annotations
 
+import math
 import sys
 import time as _time
 
@@ -31,8 +32,14 @@ DIVERGENCE_BOUND = 1e6
 
 
 def time_grid(horizon, log_rate):
-    """Uniform logging grid from 0 to `horizon` at `log_rate` samples/s."""
-    count = int(round(horizon * log_rate))
+    """Uniform logging grid from 0 at `log_rate` samples/s.
+
+    It ends at the last sample not after `horizon` (within a millionth of
+    a sample period), where the compiled engine's log ends: a horizon of
+    10.7 sample periods gives the 11 samples at 0 to 10 periods.
+    """
+    ratio = horizon * log_rate
+    count = math.floor(ratio + 1e-6 * max(ratio, 1.0))
     return np.arange(count + 1) / log_rate
 
 

@@ -1096,3 +1096,130 @@ def test_paper_diagram_matches_python_control():
     np.testing.assert_allclose(result.output("F"),
                                reference.outputs[labels.index("F")],
                                atol=1e-3)
+
+
+# --------------------------------------------------------------------------
+# Numerics of the fixed-step integrators
+# --------------------------------------------------------------------------
+
+def passive_plant():
+    """The plant alone, its torque and contact force external inputs (0),
+    disturbed from rest at the circle's centre pose; no payload, damping
+    or friction. Returns the compiled diagram, the start and the joint
+    modes (rad/s) with their energies (J) by the independent arm model."""
+    from reference_dynamics import ReferenceArm
+    from flexforce.blocks.plant import MOTOR_INERTIA, PlantParams
+    from flexforce.blocks.reference import CircleParams
+    params = PlantParams(payload_mass=0.0)
+    diagram = ct.interconnect(
+        [flexible_joint_plant(params)], inplist=["plant.tau", "plant.f"],
+        inputs=signals("tau") + signals("f"), outlist=["plant.q"],
+        outputs=signals("q"), name="passive_plant", check_unused=False)
+    q0 = inverse_kinematics(CircleParams().centre)
+    offset = np.array([1e-3, -1e-3, 2e-3])
+    x0 = np.concatenate([q0, np.zeros(3),
+                         static_motor_angles(q0, params=params) + offset,
+                         np.zeros(3)])
+    # Small oscillations of links and motors on the springs: [K -K; -K K]
+    # z = w^2 diag(M, B) z, started from z = (0, offset) at rest.
+    stiffness = np.diag(JOINT_STIFFNESS)
+    inertia = scipy.linalg.block_diag(ReferenceArm(PUMA560).mass_matrix(q0),
+                                      np.diag(MOTOR_INERTIA))
+    squared, shapes = scipy.linalg.eigh(
+        np.block([[stiffness, -stiffness], [-stiffness, stiffness]]), inertia)
+    amplitudes = shapes.T @ inertia @ np.concatenate([np.zeros(3), offset])
+    frequencies = np.sqrt(squared.clip(min=0.0))
+    return (compile_diagram(diagram), params, x0, frequencies,
+            0.5 * squared.clip(min=0.0) * amplitudes ** 2)
+
+
+@pytest.mark.parametrize("method, dt, duration", [
+    ("rk4", 1e-4, 0.2), ("rk4", 5e-5, 0.2), ("euler", 1e-5, 0.05)])
+def test_passive_plant_energy_drifts_as_the_method_damps_each_mode(
+        method, dt, duration):
+    """RK4 multiplies a mode of frequency w by |R(i w dt)| < 1 a step
+    (an energy loss of O(dt^5) per unit time), forward Euler by
+    |1 + i w dt| > 1: the engine's energy drift is the sum over the joint
+    modes of E_k (|R|^(2 N) - 1)."""
+    from flexforce.blocks.plant import plant_energy
+    compiled, params, x0, frequencies, energies = passive_plant()
+    steps = round(duration / dt)
+    result = compiled.simulate(duration, dt=dt, x0=x0, method=method,
+                               log_every=steps)
+    assert result.finished.all()
+    energy = plant_energy(0.0, result.states[0], params)
+    z = 1j * frequencies * dt
+    factor = (1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24
+              if method == "rk4" else 1 + z)
+    predicted = np.sum(energies * (np.abs(factor) ** (2 * steps) - 1.0))
+    assert abs(predicted) > 1e-6 * energies.sum()
+    assert energy[1] - energy[0] == pytest.approx(predicted, rel=0.05)
+
+
+def test_passive_plant_diverges_beyond_rk4s_limit_of_its_fastest_mode():
+    """RK4's region meets the imaginary axis at |w dt| = 2 sqrt(2)."""
+    compiled, params, x0, frequencies, _ = passive_plant()
+    limit = 2.0 * np.sqrt(2.0) / frequencies.max()
+    assert compiled.rk4_stability(x0).dt_limit == pytest.approx(limit,
+                                                                rel=1e-2)
+    from flexforce.blocks.plant import plant_energy
+    steps = 80
+    inside = compiled.simulate(steps * 0.9 * limit, dt=0.9 * limit, x0=x0,
+                               log_every=steps)
+    assert inside.finished.all()
+    energy = plant_energy(0.0, inside.states[0], params)
+    assert energy[1] < energy[0]
+    outside = compiled.simulate(steps * 1.2 * limit, dt=1.2 * limit, x0=x0,
+                                log_every=steps)
+    assert outside.status == ["stopped"]
+    assert "exceeds the bound 1e+06" in outside.reasons[0]
+
+
+def test_sampled_linear_loop_is_control_c2d_euler(linear):
+    """With the oscillator sampled, the loop through the (continuous,
+    feedthrough) gains is python-control's forward-Euler discretisation
+    of the closed loop, its output held between samples."""
+    _, compiled = linear
+    x0, r, dt, every = np.array([0.3, -1.0]), 0.7, 1e-3, 5
+    period, samples = every * dt, 60
+    result = compiled.simulate(samples * period, dt=dt, x0=x0,
+                               inputs={"r": r},
+                               sample_periods={"osc": period})
+    k = 4.0 * 0.5
+    loop = ct.ss([[0.0, 1.0], [-3.0 ** 2 - k, -2 * 0.2 * 3.0]],
+                 [[0.0], [k]], [[1.0, 0.0], [0.0, 1.0], [-2.0 * k, 0.0]],
+                 [[0.0], [0.0], [2.0 * k]])
+    discrete = ct.c2d(loop, period, method="euler")
+    expected = ct.forced_response(discrete, np.arange(samples + 1) * period,
+                                  r, X0=x0).outputs.T
+    held = np.repeat(expected, every, axis=0)[:samples * every + 1]
+    np.testing.assert_allclose(result.outputs[0], held, rtol=1e-12,
+                               atol=1e-12)
+
+
+def test_t0_is_the_time_the_blocks_see(pid_wall):
+    """A run from t0 = 10 ms, started from the state at 10 ms of a run
+    from 0, continues it (the reference ramps up over 50 ms)."""
+    _, compiled, x0 = pid_wall
+    whole = compiled.simulate(0.02, x0=x0, log_every=10)
+    middle = whole.states[0][10]
+    rest = compiled.simulate(0.01, x0=middle, t0=0.01, log_every=10)
+    np.testing.assert_allclose(rest.time, whole.time[10:], rtol=1e-12)
+    np.testing.assert_allclose(rest.outputs[0], whole.outputs[0][10:],
+                               rtol=1e-9, atol=1e-9)
+    from_zero = compiled.simulate(0.01, x0=middle, log_every=10)
+    assert np.abs(from_zero.outputs[0] - whole.outputs[0][10:]).max() > 1e-6
+
+
+def test_both_engines_log_up_to_the_last_log_instant_of_the_horizon(linear):
+    """107 steps logged every 10: the log ends at step 100, and the grid
+    of the python-control path ends there too."""
+    from flexforce.analysis.simulate import time_grid
+    _, compiled = linear
+    for horizon in (0.0107, 0.011, 0.0105):
+        result = compiled.simulate(horizon, dt=1e-4, log_every=10)
+        grid = time_grid(horizon, 1e3)
+        np.testing.assert_allclose(result.time, grid, rtol=1e-12)
+        assert grid[-1] <= horizon * (1 + 1e-9)
+    assert time_grid(0.0107, 1e3)[-1] == pytest.approx(0.010)
+    assert time_grid(0.011, 1e3)[-1] == pytest.approx(0.011)
