@@ -533,12 +533,14 @@ class CompiledDiagram:
             (ninputs,) or (N, ninputs), or ``{label: value}``; 0 by default.
         sample_periods : dict, optional
             ``{block name: T_s}`` for blocks sampled with a zero-order
-            hold; each T_s a whole multiple of `dt`. A block's attribute
-            ``sample_period`` (which the diagram builder sets for a digital
-            controller) is the default; None or 0 makes a block continuous.
+            hold; each T_s a whole multiple of `dt`, the samples at ``t0 +
+            k T_s``. A block's attribute ``sample_period`` (which the
+            diagram builder sets for a digital controller) is the default;
+            None or 0 makes a block continuous.
         log_every : int, optional
             Log every this many steps, a whole number >= 1 (1: every
-            step).
+            step). The log ends at the last of these steps within
+            `duration`: steps after it are run but not logged.
         log_outputs : list of str, optional
             Diagram outputs to log (a base name such as ``"tau"`` selects
             ``tau[0..2]``); all by default.
@@ -572,6 +574,23 @@ class CompiledDiagram:
         Returns
         -------
         SimulationResult
+
+        Notes
+        -----
+        RK4 evaluates every continuous block at the stage times ``t, t +
+        dt/2, t + dt`` and states, feedthrough blocks included, so it is
+        fourth order on a smooth diagram. A block that switches at a given
+        time (the plant's payload, on from ``plant_payload_time``) is seen
+        switched in the later stages of the step that reaches that time,
+        on the grid or not: that one step's error is O(dt), and the run
+        converges at first order across the switch (halving dt halves the
+        error; for the plant alone and its 2 kg payload, 6e-6 rad/s in
+        ``dq`` at dt = 1e-4 s). RK4 is stable while ``lambda dt`` stays in
+        its region, ``|omega dt| < 2.83`` for an undamped mode: the
+        plant's joint modes, up to 1170 rad/s with the links at the
+        circle's centre, need dt < 2.4e-3 s. Beyond that a run grows until
+        `state_bound` stops it; :meth:`rk4_stability` gives the limit about
+        a state.
         """
         # Here rather than in _run: loading the machine code passes a
         # negative bound on purpose.
