@@ -106,9 +106,21 @@ class RobotModel:
     inertia: tuple
 
     def __post_init__(self):
+        if not isinstance(self.name, str):
+            raise ValueError(f"robot.name: must be a string, got "
+                             f"{self.name!r}")
+        # The fields are stored as tuples of floats: lists from a TOML
+        # file would make the model unhashable and mutable behind its
+        # packed vector, and a scalar, which as_vector would broadcast,
+        # has no entry per link to index.
         for field in ("a", "d", "alpha", "mass"):
-            as_vector(f"robot.{field}", getattr(self, field), 6)
-        as_vector("robot.mass", self.mass, 6, nonnegative=True)
+            value = getattr(self, field)
+            vector = as_vector(f"robot.{field}", value, 6,
+                               nonnegative=field == "mass")
+            if np.ndim(value) == 0:
+                raise ValueError(f"robot.{field}: must be a list of 6 "
+                                 f"numbers, one per link, got {value!r}")
+            object.__setattr__(self, field, tuple(float(v) for v in vector))
         for field in ("com", "inertia"):
             width = 3 if field == "com" else 6
             try:
@@ -119,6 +131,16 @@ class RobotModel:
                 raise ValueError(
                     f"robot.{field}: must be 6 rows of {width} finite "
                     f"numbers, got {getattr(self, field)!r}")
+            object.__setattr__(self, field, tuple(
+                tuple(float(v) for v in row) for row in values))
+        if self.a[3] != 0.0:
+            # Frame 4's origin, the wrist centre at q4 = 0, is (a4, 0, d4)
+            # in frame 3; the kinematics, the contact force and the
+            # payload take it at (0, 0, d4).
+            raise ValueError(
+                f"robot.a[3]: must be 0 (a spherical wrist: the wrist "
+                f"centre, where the contact force and the payload act, is "
+                f"d4 along z3), got {self.a[3]!r}")
         for i, six in enumerate(self.inertia):
             eig = np.linalg.eigvalsh(_inertia_matrix(six))
             if eig[0] < -1e-12:

@@ -549,6 +549,34 @@ def test_bad_robot_data_raises_value_error():
             (0,) * 6, (-1, 1, 1, 0, 0, 0)) + ((0,) * 6,) * 4)
 
 
+@pytest.mark.parametrize("changes, message", [
+    (dict(mass=5.0), r"robot\.mass: must be a list of 6 numbers, one per "
+                     r"link, got 5\.0"),
+    (dict(a=0.3), r"robot\.a: must be a list of 6"),
+    (dict(d=(0.6, 0.0, 0.1, 0.4, 0.0)), r"robot\.d: .*6 numbers.*\(5,\)"),
+    (dict(alpha=(np.nan,) * 6), r"robot\.alpha: must be finite"),
+    (dict(inertia=((0.0,) * 6,) * 5 + ((np.nan,) * 6,)),
+     r"robot\.inertia: must be 6 rows of 6 finite"),
+    (dict(a=(0.0, 0.4318, 0.0203, 0.05, 0.0, 0.0)),
+     r"robot\.a\[3\]: must be 0 .*wrist centre.*got 0\.05"),
+    (dict(name=3), r"robot\.name: must be a string, got 3"),
+])
+def test_bad_robot_fields_are_named(changes, message):
+    with pytest.raises(ValueError, match=message):
+        dataclasses.replace(PUMA560, **changes)
+
+
+def test_a_model_from_lists_is_stored_as_tuples_and_hashable():
+    # As a TOML file gives it: lists, which left the model unhashable and
+    # open to edits that its cached packed vector would not see.
+    listed = dataclasses.replace(
+        PUMA560, **{field: np.asarray(getattr(PUMA560, field)).tolist()
+                    for field in ("a", "d", "alpha", "mass", "com",
+                                  "inertia")})
+    assert listed == PUMA560 and hash(listed) == hash(PUMA560)
+    assert isinstance(listed.com, tuple) and isinstance(listed.com[0], tuple)
+
+
 def test_batch_loops_are_called_with_their_declared_signature():
     from numba.core.sigutils import normalize_signature
     q = np.array([0.1, -0.4, 0.3])

@@ -85,6 +85,10 @@ def test_model_errors_reach_every_block_that_models_the_plant():
     ("controller = 3\n", "controller: must be a table ([controller]), got 3"),
     ("[robot]\ncom = [[1, 2], [3]]\n",
      "robot.com: must be 6 rows of 3 finite numbers, got [[1, 2], [3]]"),
+    ("[robot]\nmass = 5.0\n",
+     "robot.mass: must be a list of 6 numbers, one per link, got 5.0"),
+    ("[robot]\na = [0, 0.4318, 0.0203, 0.1, 0, 0]\n",
+     "robot.a[3]: must be 0 (a spherical wrist"),
     ("[controller.sign.fuzzy_rules]\noutput_universe = [1, 0, 5]\n",
      "controller.sign.fuzzy_rules.output_universe: must be (low, high, "
      "count)"),
