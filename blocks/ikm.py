@@ -36,6 +36,7 @@ from numba import njit
 
 from .params import BlockParams, Layout, as_vector, check_choice, signals
 from .robot import (IK_OK, PUMA560, ROBOT_VECTOR_SIZE, RobotModel,
+                    check_inverse_kinematics_structure,
                     inverse_kinematics_failure, inverse_kinematics_jet,
                     inverse_kinematics_pose, wrist_jacobian_pose)
 
@@ -79,7 +80,8 @@ class IKMParams(BlockParams):
     Parameters
     ----------
     robot : RobotModel
-        The controller's nominal kinematics.
+        The controller's nominal kinematics, of the PUMA 560's structure
+        (:func:`~flexforce.blocks.robot.check_inverse_kinematics_structure`).
     right : bool
         Right-handed arm branch of the inverse kinematics.
     elbow_up : bool
@@ -105,6 +107,7 @@ class IKMParams(BlockParams):
 
     def __post_init__(self):
         check_robot(self.key("robot"), self.robot)
+        check_inverse_kinematics_structure(self.key("robot"), self.robot)
         for name in ("right", "elbow_up"):
             check_choice(self.key(name), getattr(self, name), (True, False))
             object.__setattr__(self, name, bool(getattr(self, name)))

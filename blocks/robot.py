@@ -38,6 +38,7 @@ __all__ = [
     "inverse_dynamics", "forward_dynamics", "wrist_position",
     "wrist_velocity", "wrist_jacobian", "wrist_jacobian_dot",
     "inverse_kinematics", "inverse_kinematics_pose",
+    "check_inverse_kinematics_structure",
     "inverse_kinematics_jet", "jacobian_condition", "rnea_pose",
 ]
 
@@ -74,27 +75,51 @@ class RobotModel:
     """Kinematic and inertial data of a six-joint arm, standard DH.
 
     Only joints 1 to 3 move; joints 4 to 6 are locked at zero and their
-    links are lumped into link 3 (:meth:`as_array`). The closed-form
-    inverse kinematics of :func:`inverse_kinematics` assumes the PUMA
-    structure (``a1 = 0``, twists pi/2, 0, -pi/2, pi/2, ``a4 = 0``).
+    links are lumped into link 3 (:meth:`as_array`). The wrist centre,
+    where the contact force and the payload act, is frame 4's origin,
+    which needs ``a4 = 0``. The dynamics and kinematics take any other DH
+    table; the closed-form :func:`inverse_kinematics`, and with it the
+    IKM and a scenario's task, need the PUMA structure
+    (:func:`check_inverse_kinematics_structure`).
 
     Parameters
     ----------
     name : str
         Model name.
-    a, d, alpha : tuple of 6 float
-        DH link lengths (m), offsets (m) and twists (rad).
-    mass : tuple of 6 float
-        Link masses, kg.
-    com : tuple of 6 (x, y, z)
-        Centre of mass of each link in its own frame, m.
-    inertia : tuple of 6 (xx, yy, zz, xy, yz, xz)
-        Inertia of each link about its centre of mass, in its frame, kg m^2.
+    a, d, alpha : sequence of 6 float
+        DH link lengths (m), offsets (m) and twists (rad), the Robotics
+        Toolbox's ``a``, ``d``, ``alpha`` of a ``DHRobot`` (no joint
+        offsets: q = 0 is the DH zero pose).
+    mass : sequence of 6 float
+        Link masses, kg, >= 0 (the Toolbox's ``m``).
+    com : 6 sequences (x, y, z)
+        Centre of mass of each link in its own frame, m (``r``).
+    inertia : 6 sequences (xx, yy, zz, xy, yz, xz)
+        Inertia of each link about its centre of mass, in its frame, kg
+        m^2, positive semidefinite (``I``, same order).
+
+    Raises
+    ------
+    ValueError
+        Naming the field (``robot.mass``, ``robot.inertia[2]``, ...) when
+        a field has the wrong shape, is not finite, or breaks a bound.
 
     Notes
     -----
-    The inertias are the links' alone: motor armature inertia is a
-    separate parameter of the flexible-joint plant (design.md section 2).
+    The fields are stored as tuples of floats. The inertias are the
+    links' alone: motor armature inertia is a separate parameter of the
+    flexible-joint plant (design.md section 2).
+
+    Examples
+    --------
+    A heavier forearm, from the default model:
+
+    >>> import dataclasses
+    >>> heavy = dataclasses.replace(
+    ...     PUMA560, name="heavy forearm",
+    ...     mass=(0.0, 17.4, 6.0, 0.82, 0.34, 0.09))
+    >>> heavy.mass[2]
+    6.0
     """
 
     name: str
@@ -1147,6 +1172,45 @@ _IK_REASONS = {
 }
 
 
+# The DH entries that the closed form of inverse_kinematics_pose takes
+# as the PUMA 560's, (packed index, name, value, period): with a1 or d2
+# nonzero it calls reachable points out of reach; with other twists it
+# returns poses that miss the point by up to a metre.
+_IK_STRUCTURE = ((_A, "a[0]", 0.0, math.inf), (_D + 1, "d[1]", 0.0, math.inf),
+                 (_ALPHA, "alpha[0]", math.pi / 2, 2 * math.pi),
+                 (_ALPHA + 1, "alpha[1]", 0.0, 2 * math.pi),
+                 (_ALPHA + 2, "alpha[2]", -math.pi / 2, 2 * math.pi))
+
+
+def check_inverse_kinematics_structure(key, robot):
+    """Raise a ValueError unless the closed-form inverse kinematics fits.
+
+    :func:`inverse_kinematics_pose` solves the PUMA 560's structure: a1 =
+    0, d2 = 0, twists pi/2, 0, -pi/2 for joints 1 to 3, a2 != 0 and a
+    forearm (a3, d4) of nonzero length; the other lengths are free.
+
+    Parameters
+    ----------
+    key : str
+        Name of the parameter that holds `robot`, for the message.
+    robot : RobotModel or ndarray, shape (ROBOT_VECTOR_SIZE,)
+    """
+    vec = _robot_vector(robot)
+    accepted = ("the closed-form inverse kinematics needs the PUMA 560's "
+                "structure: a[0] = 0, d[1] = 0, alpha[0:3] = (pi/2, 0, "
+                "-pi/2), a[1] != 0 and (a[2], d[3]) != (0, 0)")
+    for index, name, value, period in _IK_STRUCTURE:
+        offset = vec[index] - value
+        if period < math.inf:
+            offset = (offset + period / 2) % period - period / 2
+        if abs(offset) > 1e-9:
+            raise ValueError(f"{key}: {accepted}; got {name} = "
+                             f"{vec[index]:.6g}")
+    if vec[_A + 1] == 0.0 or math.hypot(vec[_A + 2], vec[_D4]) == 0.0:
+        raise ValueError(f"{key}: {accepted}; got a[1] = {vec[_A + 1]:g}, "
+                         f"a[2] = {vec[_A + 2]:g}, d[3] = {vec[_D4]:g}")
+
+
 def inverse_kinematics(p, robot=PUMA560, right=True, elbow_up=True):
     """Joint angles that put the wrist centre at `p`, in closed form.
 
@@ -1168,9 +1232,11 @@ def inverse_kinematics(p, robot=PUMA560, right=True, elbow_up=True):
     Raises
     ------
     ValueError
-        If a point is out of reach; the message gives its index and
-        coordinates.
+        If a point is out of reach (the message gives its index and
+        coordinates), or if `robot` is not of the structure that the
+        closed form solves (:func:`check_inverse_kinematics_structure`).
     """
+    check_inverse_kinematics_structure("robot", robot)
     p = _joint_array("p", p)
     shape, (flat,) = _flatten(p)
     q, status = _ik_batch(_robot_vector(robot), flat, bool(right),

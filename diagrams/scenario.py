@@ -26,7 +26,8 @@ from flexforce.blocks.observer import ObserverParams
 from flexforce.blocks.params import as_vector, check_choice
 from flexforce.blocks.plant import PlantParams
 from flexforce.blocks.reference import CircleParams
-from flexforce.blocks.robot import PUMA560, RobotModel
+from flexforce.blocks.robot import (PUMA560, RobotModel,
+                                    check_inverse_kinematics_structure)
 from flexforce.blocks.sensors import PUMA560_GEAR_RATIOS
 from flexforce.blocks.super_twisting import SuperTwistingParams
 from flexforce.blocks.environment import WallParams
@@ -253,6 +254,12 @@ class Scenario:
         "solver": ("solver", ()),
     }
 
+    def __post_init__(self):
+        # The task starts from, and the IKM follows, the closed-form
+        # inverse kinematics: say so when the file is read, naming the
+        # table, rather than when the diagram is built.
+        check_inverse_kinematics_structure("robot", self.robot)
+
     @property
     def disturbance_time(self):
         """When the payload arrives, s, or None without one."""
@@ -392,7 +399,10 @@ def scenario_from_dict(document, base=None):
                                     f"accepted: {accepted}")
 
     visit(document, "")
-    return dataclasses.replace(base, **changes)
+    try:
+        return dataclasses.replace(base, **changes)
+    except ValueError as error:     # Scenario's own check of its tables
+        raise ScenarioError(str(error)) from None
 
 
 def load_scenario(path=None):

@@ -7,6 +7,7 @@ identities M = M^T > 0, M' - 2C skew-symmetric, G = dV/dq.
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -459,6 +460,40 @@ def test_paper_circle_is_reachable_right_elbow_up_and_well_conditioned():
     assert condition.min() >= 2.05 and condition.max() <= 2.30
     np.testing.assert_allclose(robot.jacobian_condition(poses), condition,
                                rtol=1e-9)
+
+
+@pytest.mark.parametrize("changes, entry", [
+    (dict(alpha=(-math.pi / 2, 0.0, -math.pi / 2, math.pi / 2,
+                 -math.pi / 2, 0.0)), "alpha[0] = -1.5708"),
+    (dict(alpha=(math.pi / 2, 0.0, math.pi / 2, math.pi / 2,
+                 -math.pi / 2, 0.0)), "alpha[2] = 1.5708"),
+    (dict(a=(0.1, 0.4318, 0.0203, 0.0, 0.0, 0.0)), "a[0] = 0.1"),
+    (dict(d=(0.67183, 0.1, 0.15005, 0.4318, 0.0, 0.0)), "d[1] = 0.1"),
+    (dict(a=(0.0, 0.0, 0.0203, 0.0, 0.0, 0.0)), "a[1] = 0"),
+])
+def test_inverse_kinematics_refuses_an_arm_it_cannot_solve(changes, entry):
+    # Before the check, these arms got poses that missed the point by up
+    # to 1.7 m, or "out of reach" for points of their workspace.
+    other = dataclasses.replace(PUMA560, **changes)
+    point = robot.wrist_position([0.3, -0.5, 0.4], other)
+    with pytest.raises(ValueError) as error:
+        robot.inverse_kinematics(point, other)
+    message = str(error.value)
+    assert message.startswith("robot: ") and entry in message
+    assert "alpha[0:3] = (pi/2, 0, -pi/2)" in message
+    from flexforce.blocks.ikm import IKMParams
+    with pytest.raises(ValueError, match=r"^ikm_robot: .*" + re.escape(entry)):
+        IKMParams(robot=other)
+
+
+def test_a_twist_given_modulo_two_pi_is_the_same_arm():
+    turned = dataclasses.replace(PUMA560, alpha=(
+        math.pi / 2 - 2 * math.pi, 0.0, -math.pi / 2 + 2 * math.pi,
+        math.pi / 2, -math.pi / 2, 0.0))
+    point = robot.wrist_position([0.3, -0.5, 0.4])
+    np.testing.assert_allclose(robot.inverse_kinematics(point, turned),
+                               robot.inverse_kinematics(point), atol=1e-12)
+
 
 
 # -- Batches -----------------------------------------------------------------

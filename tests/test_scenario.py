@@ -89,6 +89,10 @@ def test_model_errors_reach_every_block_that_models_the_plant():
      "robot.mass: must be a list of 6 numbers, one per link, got 5.0"),
     ("[robot]\na = [0, 0.4318, 0.0203, 0.1, 0, 0]\n",
      "robot.a[3]: must be 0 (a spherical wrist"),
+    ("[robot]\nalpha = [-1.5707963267948966, 0, -1.5707963267948966, "
+     "1.5707963267948966, -1.5707963267948966, 0]\n",
+     "robot: the closed-form inverse kinematics needs the PUMA 560's "
+     "structure"),
     ("[controller.sign.fuzzy_rules]\noutput_universe = [1, 0, 5]\n",
      "controller.sign.fuzzy_rules.output_universe: must be (low, high, "
      "count)"),
