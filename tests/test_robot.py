@@ -370,13 +370,13 @@ def test_jacobian_dot_is_derivative_of_jacobian_along_dq(q, dq):
 BRANCHES = [(True, True), (True, False), (False, True), (False, False)]
 
 
-def poses_by_branch(count_per_branch=30, seed=7):
+def poses_by_branch(count_per_branch=30, seed=7, model=PUMA560):
     """Random poses sorted into branches by geometry, away from boundaries.
 
     The branch comes from ``ReferenceArm.arm_configuration``, not from the
     inverse kinematics under test.
     """
-    arm = ReferenceArm(PUMA560)
+    arm = ReferenceArm(model)
     rng = np.random.default_rng(seed)
     found = {branch: [] for branch in BRANCHES}
     while min(len(v) for v in found.values()) < count_per_branch:
@@ -626,3 +626,113 @@ def test_batch_loops_are_called_with_their_declared_signature():
     for name, (loop, signature) in robot.BATCH_LOOPS.items():
         declared = tuple(normalize_signature(signature)[0])
         assert loop.signatures == [declared], name
+
+
+# -- A robot of other data ---------------------------------------------------
+#
+# Everything above is checked on the PUMA 560, where zero products of
+# inertia, a1 = 0, twists of +-pi/2 and a centre of mass on an axis hide
+# terms (a swapped index, a dropped product of inertia) that vanish for it.
+# This arm has every DH entry nonzero except a4, centres of mass off the
+# axes and full inertia tensors (products included), carries a payload,
+# and is compared with the same independent references. The numbers are
+# made up; only the inertias' positive definiteness matters.
+
+OTHER_ARM = robot.RobotModel(
+    name="made-up arm",
+    a=(0.12, 0.35, -0.04, 0.0, 0.03, -0.02),
+    d=(0.5, 0.07, -0.11, 0.38, 0.05, 0.09),
+    alpha=(-1.2, 0.4, 2.0, -0.7, 1.1, 0.3),
+    mass=(3.0, 9.5, 4.2, 1.3, 0.6, 0.4),
+    com=((0.01, -0.02, 0.05), (-0.17, 0.03, 0.04), (0.02, -0.05, 0.12),
+         (0.01, 0.03, -0.02), (0.0, 0.02, 0.01), (0.01, 0.0, 0.03)),
+    inertia=((0.05, 0.04, 0.03, 0.005, -0.004, 0.003),
+             (0.12, 0.31, 0.29, -0.02, 0.01, 0.015),
+             (0.07, 0.06, 0.02, 0.004, -0.003, 0.006),
+             (2e-3, 1.5e-3, 1.2e-3, 2e-4, -1e-4, 1e-4),
+             (4e-4, 5e-4, 3e-4, 0.0, 5e-5, 0.0),
+             (2e-4, 2e-4, 6e-5, 1e-5, 0.0, -1e-5)),
+)
+OTHER_PAYLOAD = 1.5
+
+
+def other_arm_states(count=15, seed=3):
+    """Random (q, dq, ddq, wrist force) of the made-up arm."""
+    rng = np.random.default_rng(seed)
+    return [(rng.uniform(-np.pi, np.pi, 3), rng.uniform(-3, 3, 3),
+             rng.uniform(-3, 3, 3), rng.normal(0.0, 100.0, 3))
+            for _ in range(count)]
+
+
+@pytest.mark.parametrize("payload", [0.0, OTHER_PAYLOAD])
+def test_dynamics_of_another_arm_match_the_reference(payload):
+    arm = ReferenceArm(OTHER_ARM, payload=payload)
+    for q, dq, ddq, force in other_arm_states():
+        mass = robot.mass_matrix(q, OTHER_ARM, payload)
+        np.testing.assert_allclose(mass, arm.mass_matrix(q), rtol=1e-10,
+                                   atol=1e-12)
+        assert np.linalg.eigvalsh(mass)[0] > 0.0
+        # Kinetic energy from the bodies' velocities, gravity from the
+        # gradient of their potential energy.
+        np.testing.assert_allclose(0.5 * dq @ mass @ dq,
+                                   arm.kinetic_energy(q, dq), rtol=1e-11)
+        np.testing.assert_allclose(
+            robot.gravity(q, OTHER_ARM, payload),
+            central_difference(arm.potential_energy, q), rtol=1e-7,
+            atol=1e-7)
+        np.testing.assert_allclose(
+            robot.inverse_dynamics(q, dq, ddq, OTHER_ARM, payload,
+                                   wrist_force=force),
+            arm.rnea(q, dq, ddq) + arm.jacobian(q).T @ force,
+            rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("payload", [0.0, OTHER_PAYLOAD])
+def test_coriolis_matrix_of_another_arm_makes_mass_rate_skew(payload):
+    step = 1e-6
+    for q, dq, _, _ in other_arm_states():
+        mass_dot = (robot.mass_matrix(q + step * dq, OTHER_ARM, payload)
+                    - robot.mass_matrix(q - step * dq, OTHER_ARM, payload)
+                    ) / (2 * step)
+        coriolis = robot.coriolis_matrix(q, dq, OTHER_ARM, payload)
+        skew = mass_dot - 2.0 * coriolis
+        np.testing.assert_allclose(skew + skew.T, 0.0,
+                                   atol=1e-7 * (1 + np.abs(mass_dot).max()))
+        np.testing.assert_allclose(coriolis @ dq,
+                                   robot.coriolis(q, dq, OTHER_ARM, payload),
+                                   rtol=1e-10, atol=1e-10)
+
+
+def test_kinematics_of_another_arm_match_the_reference():
+    arm = ReferenceArm(OTHER_ARM)
+    for q, dq, _, _ in other_arm_states():
+        np.testing.assert_allclose(robot.wrist_position(q, OTHER_ARM),
+                                   arm.wrist_position(q), rtol=0, atol=1e-13)
+        jac = robot.wrist_jacobian(q, OTHER_ARM)
+        np.testing.assert_allclose(
+            jac, central_difference(arm.wrist_position, q), rtol=0,
+            atol=1e-8)
+        step = 1e-6
+        jac_dot = (robot.wrist_jacobian(q + step * dq, OTHER_ARM)
+                   - robot.wrist_jacobian(q - step * dq, OTHER_ARM)
+                   ) / (2 * step)
+        np.testing.assert_allclose(robot.wrist_jacobian_dot(q, dq, OTHER_ARM),
+                                   jac_dot @ dq, rtol=0, atol=1e-7)
+
+
+# A PUMA-structured arm of other lengths, with the shoulder offset d3 on
+# the other side, for the closed-form inverse kinematics.
+LONG_ARM = dataclasses.replace(PUMA560, name="long arm",
+                               a=(0.0, 0.55, -0.03, 0.0, 0.0, 0.0),
+                               d=(0.4, 0.0, -0.12, 0.5, 0.02, 0.0))
+LONG_ARM_POSES = poses_by_branch(count_per_branch=20, seed=5, model=LONG_ARM)
+
+
+@pytest.mark.parametrize("right, elbow_up", BRANCHES)
+def test_inverse_kinematics_of_another_arm_returns_pose_of_each_branch(
+        right, elbow_up):
+    arm = ReferenceArm(LONG_ARM)
+    poses = LONG_ARM_POSES[(right, elbow_up)]
+    points = np.array([arm.wrist_position(q) for q in poses])
+    solved = robot.inverse_kinematics(points, LONG_ARM, right, elbow_up)
+    np.testing.assert_allclose(wrapped(solved - poses), 0.0, atol=1e-9)
