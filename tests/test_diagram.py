@@ -20,6 +20,8 @@ from flexforce.diagrams.hybrid import (WiringError, check_wiring,
                                        hybrid_force_position, paper_blocks)
 from flexforce.diagrams.scenario import SolverSettings, default_scenario
 
+ZERO3 = np.zeros(3)
+
 SCENARIO = default_scenario().replace(
     solver=SolverSettings(engine="python-control", method="RK45"))
 
@@ -479,3 +481,51 @@ def test_a_stopped_member_keeps_its_rows_when_only_states_are_logged(
     assert 10 < everything.time.size < 121
     np.testing.assert_array_equal(states_only.time, everything.time)
     np.testing.assert_array_equal(states_only.states, everything.states)
+
+
+def test_a_robot_of_other_data_from_a_scenario_table_runs():
+    # A user's robot as a [robot] table: other masses, centres of mass,
+    # an inertia and lengths. The start, the IDM's rest posture and the
+    # plant's equilibrium are checked against the independent test-side
+    # arm built from the same table, so a block left on the default PUMA
+    # 560 would fail; then a short compiled run.
+    from reference_dynamics import ReferenceArm
+    from flexforce.diagrams.scenario import scenario_from_dict
+    scenario = scenario_from_dict({"robot": {
+        "name": "longer, heavier arm",
+        "a": [0.0, 0.45, 0.03, 0.0, 0.0, 0.0],
+        "d": [0.65, 0.0, 0.13, 0.45, 0.0, 0.0],
+        "mass": [0.0, 19.0, 6.5, 0.9, 0.4, 0.1],
+        "com": [[0.0, 0.0, 0.0], [-0.35, 0.01, 0.21], [-0.02, -0.02, 0.1],
+                [0.0, 0.02, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.03]],
+        "inertia": [[0.0, 0.4, 0.0, 0.0, 0.0, 0.0],
+                    [0.15, 0.55, 0.57, 0.01, 0.0, -0.02],
+                    [0.08, 0.09, 0.015, 0.0, 0.002, 0.0],
+                    [2e-3, 1.3e-3, 1.8e-3, 0.0, 0.0, 0.0],
+                    [3e-4, 4e-4, 3e-4, 0.0, 0.0, 0.0],
+                    [1.5e-4, 1.5e-4, 4e-5, 0.0, 0.0, 0.0]]}})
+    arm = ReferenceArm(scenario.robot)
+    stiffness = np.asarray(scenario.plant.joint_stiffness)
+    diagram = hybrid_force_position(scenario)
+    x0 = initial_state(diagram, scenario)
+    labels = diagram.state_labels
+    q0 = x0[[labels.index(f"plant_q[{i}]") for i in range(3)]]
+    theta0 = x0[[labels.index(f"plant_theta[{i}]") for i in range(3)]]
+    out = dict(zip(diagram.output_labels, diagram.output(0.0, x0, [])))
+    p_d = np.array([out[f"p_d[{i}]"] for i in range(3)])
+    np.testing.assert_allclose(arm.wrist_position(q0), p_d, atol=1e-12)
+    gravity_torque = arm.rnea(q0, ZERO3, ZERO3)
+    np.testing.assert_allclose(theta0, q0 + gravity_torque / stiffness,
+                               rtol=0, atol=1e-12)
+    normal_force = scenario.circle.force * np.asarray(scenario.wall.normal)
+    theta_d = np.array([out[f"theta_d[{i}]"] for i in range(3)])
+    np.testing.assert_allclose(
+        theta_d, q0 + (gravity_torque + arm.jacobian(q0).T @ normal_force)
+        / stiffness, rtol=0, atol=1e-9)
+    rates = diagram.dynamics(0.0, x0, [])
+    links = [labels.index(f"plant_dq[{i}]") for i in range(3)]
+    assert np.abs(rates[links]).max() < 1e-8
+    result = simulate(diagram, scenario, horizon=0.03, engine="compiled")
+    force = result.signals["F"]
+    assert np.all(np.isfinite(force))
+    assert force[-1] > 10.0 and force.max() < scenario.circle.force
