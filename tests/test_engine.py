@@ -19,6 +19,7 @@ import subprocess
 import sys
 import textwrap
 import types
+import warnings
 from pathlib import Path
 from typing import ClassVar
 
@@ -30,6 +31,7 @@ import scipy.stats
 from numba import njit
 
 from flexforce.analysis.engine import compile_diagram
+from flexforce.analysis.engine.graph import source_digests
 from flexforce.blocks.sensors import gaussian_noise
 from flexforce.blocks.environment import wall
 from flexforce.blocks.params import (BlockParams, Layout, as_vector, signals,
@@ -40,6 +42,7 @@ from flexforce.blocks.reference import circle
 from flexforce.blocks.robot import (GRAVITY, PUMA560, ROBOT_VECTOR_SIZE,
                                     inverse_kinematics, rnea_pose,
                                     inverse_kinematics_pose)
+import flexforce.blocks.robot
 from flexforce.blocks.system import KernelSystem
 
 # --------------------------------------------------------------------------
@@ -952,6 +955,33 @@ def test_result_views(linear):
     assert result.time[-1] == pytest.approx(0.1)
     with pytest.raises(KeyError, match="was not logged"):
         result.output("x1")
+
+
+def _reads_through_a_module():
+    # `lazy` is a global of the copy made in the test below.
+    return lazy.rnea_pose  # noqa: F821
+
+
+def test_kernel_sources_are_followed_without_a_modules_getattr():
+    """A kernel's callees reached through a module are looked up in the
+    module's namespace: numpy 1.25 and 1.26 warn from their __getattr__
+    when np.math is read, which a kernel naming np and math triggered."""
+    lazy = types.ModuleType("lazy")
+
+    def warning_getattr(name):
+        warnings.warn(f"lazy.{name} is deprecated", DeprecationWarning)
+        raise AttributeError(name)
+
+    lazy.__getattr__ = warning_getattr
+    lazy.rnea_pose = rnea_pose
+    function = types.FunctionType(_reads_through_a_module.__code__,
+                                  {"lazy": lazy})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        digests = source_digests([types.SimpleNamespace(py_func=function)])
+    assert set(digests) == {
+        str(Path(__file__).resolve()),
+        str(Path(flexforce.blocks.robot.__file__).resolve())}
 
 
 def test_logged_signals_are_a_list_not_a_bare_name(linear):

@@ -87,9 +87,12 @@ def source_digests(kernels):
         for name in names:
             target = function.__globals__.get(name)
             if inspect.ismodule(target):
-                pending += [getattr(target, attribute) for attribute in names
-                            if hasattr(getattr(target, attribute, None),
-                                       "py_func")]
+                # The module's namespace, not getattr(): a module's
+                # __getattr__ may warn (numpy 1.25 and 1.26 of np.math,
+                # read here for a kernel that names math and np) or import.
+                namespace = vars(target)
+                pending += [namespace[attribute] for attribute in names
+                            if hasattr(namespace.get(attribute), "py_func")]
             elif hasattr(target, "py_func"):
                 pending.append(target)
     return {str(f): hashlib.sha256(f.read_bytes()).hexdigest()[:16]
