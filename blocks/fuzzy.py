@@ -532,7 +532,10 @@ def _check_rules(rules):
 def _flat(arrays):
     arrays = np.broadcast_arrays(*(np.asarray(a, dtype=float)
                                    for a in arrays))
-    return arrays[0].shape, [np.ascontiguousarray(a).ravel()
+    # Copies, writable whatever the caller gave: numba compiles a batch
+    # loop once per read-only flag of its arguments, and numpy 1.26 warns
+    # (FutureWarning) when numba reads the flag of a broadcast view.
+    return arrays[0].shape, [np.array(a, order="C").ravel()
                              for a in arrays]
 
 

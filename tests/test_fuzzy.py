@@ -6,11 +6,13 @@ response of w_c s / (s + w_c).
 """
 
 import pickle
+import warnings
 
 import control as ct
 import numpy as np
 import pytest
 
+from flexforce.blocks import fuzzy
 from flexforce.blocks.fuzzy import (DEFAULT, INPUT_LABELS, OUTPUT_LABELS,
                                     FuzzyRules, SwitchingParams, fuzzy_sign,
                                     fuzzy_surface, skfuzzy_system, switching,
@@ -184,6 +186,27 @@ def test_exactly_unit_at_layer_edge_and_beyond():
     for S in (phi_s, 1.5 * phi_s, 10.0):
         assert np.all(fuzzy_sign(S, rates, phi_s, phi_ds) == 1.0)
         assert np.all(fuzzy_sign(-S, rates, phi_s, phi_ds) == -1.0)
+
+
+def test_broadcast_and_read_only_inputs_reach_the_kernels_as_writable_arrays():
+    """One compilation of the batch loop whatever the caller's arrays are
+    (numba compiles one per read-only flag), and no FutureWarning of
+    numpy 1.26 for the flag of a broadcast view."""
+    rates = np.linspace(-0.5, 0.5, 11)
+    read_only = rates.copy()
+    read_only.flags.writeable = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        inside = [fuzzy_sign(1e-3, r, 2e-3, 0.12) for r in (rates, read_only)]
+        surface = fuzzy_surface(0.5, np.broadcast_to(0.25, (3,)))
+    expected = fuzzy_surface(0.5, np.clip(rates / 0.12, -1, 1))
+    for value in inside:
+        np.testing.assert_array_equal(value, expected)
+    assert surface.shape == (3,)
+    for kernel in (fuzzy._sign_batch, fuzzy._surface_batch):
+        for signature in kernel.signatures:
+            # The last argument is the packed rules, read-only by design.
+            assert all(argument.mutable for argument in signature[:-1])
 
 
 def test_surface_meets_sign_continuously():
