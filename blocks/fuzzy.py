@@ -12,13 +12,19 @@ f is MIN-MAX inference (AND = min, rule activation clips its output set,
 accumulation = max) with centroid defuzzification, exactly as
 :mod:`skfuzzy.control` computes it. scikit-fuzzy's ``compute()`` takes
 tens of milliseconds a point; :func:`fuzzy_surface_pose` repeats the same
-arithmetic in about a microsecond: it fuzzifies by linear interpolation of
-the sampled input sets (what ``interp_membership`` does), fires only the
-rules whose two inputs both have nonzero membership, and integrates the
-aggregate over the few universe cells where the clipped output sets are
-nonzero. Like scikit-fuzzy, it adds to the universe the points where each
-sampled output set crosses its clip level and integrates the
-piecewise-linear aggregate on those points exactly.
+arithmetic in a few tenths of a microsecond. It fuzzifies by linear
+interpolation of the sampled input sets (what ``interp_membership``
+does) and fires only the rules whose two input sets are nonzero on the
+inputs' cells. scikit-fuzzy then takes the max of the clipped output sets
+at the universe samples and at the points where each sampled set crosses
+its clip level, and integrates that piecewise-linear aggregate by
+trapezoids. The kernel integrates the same aggregate without walking the
+samples: a sampled triangle's interpolant is a polyline of a few vertices
+(found once, in :meth:`FuzzyRules.as_array`), clipped it stays one with
+the crossings added, and between two vertices of any of them the
+aggregate is one set's line, one trapezoid, except in the one cell of
+samples around each point where the max passes from one set to another,
+where scikit-fuzzy's chord between the samples is integrated instead.
 
 S' is not measured. The switching block estimates it with a first-order
 filtered derivative of S per joint::
@@ -88,10 +94,32 @@ def _default_table():
 # user-defined system into the compiled kernels.
 _N_S, _N_DS, _N_OUT = 0, 1, 2
 _COUNT_S, _COUNT_DS, _COUNT_OUT = 3, 4, 5
-_TABLE, _GRID_S, _MF_S, _GRID_DS, _MF_DS, _GRID_OUT, _MF_OUT, _SUPPORT = \
-    range(6, 14)
-_HEADER = 14
+_TABLE, _GRID_S, _MF_S, _GRID_DS, _MF_DS, _GRID_OUT, _VERTICES, \
+    _NONZERO_S, _NONZERO_DS = range(6, 15)
+# (count - 1) / (high - low) of each universe, to find a value's cell.
+_SCALE_S, _SCALE_DS, _SCALE_OUT = 15, 16, 17
+# Room per clipped output set in the kernel's scratch: its polyline of at
+# most twice the most vertices of any output set less one (a crossing per
+# segment), the zero before it and the +inf after it.
+_CLIPPED = 18
+# Row lengths of the nonzero blocks: per cell of an input universe, the
+# count and the indices of the sets nonzero at either of its samples.
+_WIDTH_S, _WIDTH_DS = 19, 20
+_HEADER = 21
 _EPS = float(np.finfo(np.float64).eps)   # scikit-fuzzy's guard
+# A sampled triangle's interpolant bends at most at 6 samples: either side
+# of each end of its support and of its peak (_polyline_vertices). Per
+# output set the vertex block holds their count, their abscissae, their
+# memberships, and per segment between them its slope and inverse slope.
+_MAX_VERTICES = 6
+_AT, _HEIGHT = 1, 1 + _MAX_VERTICES
+_SLOPES = 1 + 2 * _MAX_VERTICES
+_RUNS = _SLOPES + _MAX_VERTICES - 1
+_VERTEX_STRIDE = _RUNS + _MAX_VERTICES - 1
+# How far a sample may lie from the chord between the vertices kept around
+# it: a few rounding errors of trimf and linspace, far below the 1e-14 at
+# which the centroid would notice.
+_CHORD_TOLERANCE = 2e-15
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -130,7 +158,8 @@ class FuzzyRules:
         where one set's edge meets another's clip level, and interpolates
         linearly across them; with this step that moves the output by at
         most about 4e-4 from the continuous min-max centroid (5e-5 with 301
-        samples, at about twice the kernel's cost).
+        samples, at the same kernel cost: it walks the sets' few vertices,
+        not the samples).
 
     Raises
     ------
@@ -209,9 +238,12 @@ class FuzzyRules:
     def as_array(self):
         """Return the system as one read-only float vector for the kernels.
 
-        The vector holds a header (set counts, universe sizes, offsets), the
-        table as output-set indices, the universe samples, every set
-        sampled on its universe and each output set's nonzero index range.
+        The vector holds a header (set counts, universe sizes and scales,
+        offsets), the table as output-set indices, the universe samples,
+        every input set sampled on its universe, each output set's sampled
+        interpolant as a polyline (the few samples where it bends, with the
+        slopes of its segments) and, per cell of each input universe, the
+        sets nonzero on it.
         """
         return self._packed
 
@@ -250,19 +282,40 @@ class FuzzyRules:
         levels = {label: k for k, label in enumerate(self.output_sets)}
         table = np.array([[levels[label] for label in row]
                           for row in self.table], dtype=float)
-        support = np.array([[np.flatnonzero(mf)[0], np.flatnonzero(mf)[-1]]
-                            for mf in output], dtype=float)
+        grid = self.universe("output")
+        vertices = np.zeros((len(output), _VERTEX_STRIDE))
+        most = 0
+        for t, (mf, (_, peak, _)) in enumerate(zip(
+                output, self.output_sets.values())):
+            kept = _polyline_vertices(grid, mf, peak)
+            rise, run = np.diff(mf[kept]), np.diff(grid[kept])
+            vertices[t, 0] = len(kept)
+            most = max(most, len(kept))
+            vertices[t, _AT:_AT + len(kept)] = grid[kept]
+            vertices[t, _HEIGHT:_HEIGHT + len(kept)] = mf[kept]
+            vertices[t, _SLOPES:_SLOPES + len(kept) - 1] = rise / run
+            # Inverse slopes are used only where a segment crosses a
+            # level, never on a flat one.
+            with np.errstate(divide="ignore"):
+                vertices[t, _RUNS:_RUNS + len(kept) - 1] = run / rise
+        nonzero = [_nonzero_sets(mfs) for mfs in (surface, derivative)]
         blocks = [table, self.universe("surface"), surface,
                   self.universe("derivative"), derivative,
-                  self.universe("output"), output, support]
+                  grid, vertices] + nonzero
         header = np.zeros(_HEADER)
         header[[_N_S, _N_DS, _N_OUT]] = (len(surface), len(derivative),
                                          len(output))
         header[[_COUNT_S, _COUNT_DS, _COUNT_OUT]] = (
             self.surface_universe[2], self.derivative_universe[2],
             self.output_universe[2])
+        header[[_SCALE_S, _SCALE_DS, _SCALE_OUT]] = [
+            (count - 1) / (high - low) for low, high, count in (
+                self.surface_universe, self.derivative_universe,
+                self.output_universe)]
+        header[_CLIPPED] = 2 * most + 1
+        header[[_WIDTH_S, _WIDTH_DS]] = [block.shape[1] for block in nonzero]
         offset = _HEADER
-        for slot, block in zip(range(_TABLE, _SUPPORT + 1), blocks):
+        for slot, block in zip(range(_TABLE, _NONZERO_DS + 1), blocks):
             header[slot] = offset
             offset += block.size
         return np.concatenate([header] + [b.ravel() for b in blocks])
@@ -315,6 +368,74 @@ def _check_sets(name, value, universe):
     return _ReadOnlyDict(sets)
 
 
+def _nonzero_sets(mfs):
+    """Per cell of a universe, the sets nonzero at either of its samples.
+
+    Parameters
+    ----------
+    mfs : ndarray, shape (sets, samples)
+
+    Returns
+    -------
+    ndarray, shape (samples - 1, 1 + most)
+        Row k: how many sets are nonzero at sample k or k + 1, then their
+        indices (padded with -1).
+    """
+    nonzero = (mfs[:, :-1] != 0) | (mfs[:, 1:] != 0)
+    counts = nonzero.sum(axis=0)
+    rows = np.full((nonzero.shape[1], 1 + counts.max()), -1.0)
+    rows[:, 0] = counts
+    for k, column in enumerate(nonzero.T):
+        rows[k, 1:1 + counts[k]] = np.flatnonzero(column)
+    return rows
+
+
+def _polyline_vertices(grid, mf, peak):
+    """Samples at which the interpolant of a sampled output set bends.
+
+    :func:`skfuzzy.trimf` is 0 outside the support, ``(x - a) / (b - a)``
+    on the rising side, 1 at b and ``(c - x) / (c - b)`` on the falling
+    side, so its interpolant can bend only at the last zero before the
+    support and the first sample in it, at the samples either side of the
+    peak b, and at the last sample of the support and the first zero after
+    it. A candidate is dropped where the chord between its neighbours
+    passes within ``_CHORD_TOLERANCE`` of every sample in between (as it
+    does where a breakpoint lies on a sample).
+
+    Parameters
+    ----------
+    grid, mf : ndarray
+        Universe samples and the set sampled on them.
+    peak : float
+        The set's peak b.
+
+    Returns
+    -------
+    list of int
+        Ascending sample indices, from the zero sample before the support
+        to the zero sample after it (or the universe's ends); the samples
+        between two of them lie on their chord.
+    """
+    nonzero = np.flatnonzero(mf)
+    first, last = max(nonzero[0] - 1, 0), min(nonzero[-1] + 1, grid.size - 1)
+    candidates = {first, nonzero[0], nonzero[-1], last,
+                  np.flatnonzero(grid <= peak)[-1] if grid[0] <= peak
+                  else first,
+                  np.flatnonzero(grid >= peak)[0] if grid[-1] >= peak
+                  else last}
+    candidates = sorted(int(k) for k in candidates if first <= k <= last)
+    kept = [candidates[0]]
+    for k, end in zip(candidates[1:-1], candidates[2:]):
+        start = kept[-1]
+        span = slice(start, end + 1)
+        chord = mf[start] + (mf[end] - mf[start]) * (
+            (grid[span] - grid[start]) / (grid[end] - grid[start]))
+        if np.max(np.abs(chord - mf[span])) > _CHORD_TOLERANCE:
+            kept.append(k)
+    kept.append(candidates[-1])
+    return kept
+
+
 class _ReadOnlyDict(dict):
     """A dict that refuses changes: FuzzyRules packs its sets once.
 
@@ -338,11 +459,11 @@ DEFAULT = FuzzyRules()
 
 
 @njit(cache=True)
-def _cell(grid, count, value):
-    """Index k with grid[k] <= value < grid[k+1] (value inside the grid)."""
-    step = (grid[count - 1] - grid[0]) / (count - 1)
-    k = min(max(int((value - grid[0]) / step), 0), count - 2)
-    # The division can land one cell off near a sample; np.interp's
+def _cell(grid, count, scale, value):
+    """Index k with grid[k] <= value < grid[k+1] (value inside the grid;
+    `scale` is (count - 1) / (grid[-1] - grid[0]))."""
+    k = min(max(int((value - grid[0]) * scale), 0), count - 2)
+    # The estimate can land one cell off near a sample; np.interp's
     # bracket is the reference.
     if value < grid[k] and k > 0:
         k -= 1
@@ -351,17 +472,104 @@ def _cell(grid, count, value):
     return k
 
 
-@njit(cache=True)
-def _interp(x0, x1, y0, y1, value):
-    """np.interp's formula on one cell."""
-    if value == x0:
-        return y0
-    return (y1 - y0) / (x1 - x0) * (value - x0) + y0
+@njit(cache=True, inline="always")
+def _sweep_to(at, qx, qy, qs, clipped, passed, n_active, lines):
+    """Move the sweep of the clipped polylines to the next vertex `at`.
+
+    ``passed[a]`` counts polyline a's entries at or before the sweep (its
+    zero from the universe's start included). ``lines[a]`` becomes
+    polyline a's value at `at` and ``lines[n_active + a]`` its slope
+    after `at`.
+    Returns the largest value and the next vertex after `at` (+inf after
+    the last).
+    """
+    largest, following = 0.0, np.inf
+    for a in range(n_active):
+        q = a * clipped
+        p = int(passed[a])
+        while qx[q + p] <= at:
+            p += 1
+        passed[a] = p
+        following = min(following, qx[q + p])
+        value = qy[q + p - 1] + qs[q + p - 1] * (at - qx[q + p - 1])
+        lines[a] = value
+        lines[n_active + a] = qs[q + p - 1]
+        largest = max(largest, value)
+    return largest, following
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
+def _switching_interval(x0, y0, x1, y1, lines, n_active, x, count, scale):
+    """Twice the area and six times the first moment of the aggregate on
+    [x0, x1], where the max passes from one set's line to another's.
+
+    Every set is linear on [x0, x1]: ``lines[a]`` at x0 with slope
+    ``lines[n_active + a]``. The max of the lines bends where it switches
+    lines; scikit-fuzzy has nodes there only at the universe samples, so
+    across the sample cell around each switch (cut to [x0, x1]) it
+    integrates the chord between the max at the cell's ends. Elsewhere the
+    max is one line.
+    """
+    line = 0
+    for a in range(1, n_active):
+        if lines[a] > lines[line] or (
+                lines[a] == lines[line]
+                and lines[n_active + a] > lines[n_active + line]):
+            line = a
+    xa, ya = x0, y0
+    area, moment = 0.0, 0.0
+    at = x0
+    while True:
+        # The next switch: the steeper line that overtakes this one first.
+        slope = lines[n_active + line]
+        switch, after = x1, line
+        for b in range(n_active):
+            gain = lines[n_active + b] - slope
+            if gain > 0.0:
+                meet = x0 + (lines[line] - lines[b]) / gain
+                if meet < switch:
+                    switch, after = meet, b
+        if after == line:
+            break
+        line = after
+        at = max(at, switch)
+        if at < xa:
+            continue            # in the cell already integrated as a chord
+        # A switch within rounding of a sample may land in the cell on
+        # either side of it: the chords there differ by rounding only.
+        k = min(max(int((at - x[0]) * scale), 0), count - 2)
+        u, v = max(x0, x[k]), min(x1, x[k + 1])
+        yu, yv = 0.0, 0.0
+        for a in range(n_active):
+            yu = max(yu, lines[a] + lines[n_active + a] * (u - x0))
+            yv = max(yv, lines[a] + lines[n_active + a] * (v - x0))
+        area += (u - xa) * (ya + yu) + (v - u) * (yu + yv)
+        moment += ((u - xa) * (xa * (2.0 * ya + yu) + u * (ya + 2.0 * yu))
+                   + (v - u) * (u * (2.0 * yu + yv) + v * (yu + 2.0 * yv)))
+        xa, ya = v, yv
+    area += (x1 - xa) * (ya + y1)
+    moment += (x1 - xa) * (xa * (2.0 * ya + y1) + x1 * (ya + 2.0 * y1))
+    return area, moment
+
+
+# error_model="numpy": no division in the kernel can have a zero divisor
+# (cell widths, gains > 0, the guarded area), so numba's checks only cost.
+@njit(cache=True, error_model="numpy")
 def fuzzy_surface_pose(s_n, ds_n, rules):
     """MIN-MAX Mamdani inference with centroid defuzzification at a point.
+
+    Fuzzification interpolates the sampled input sets linearly (as
+    ``interp_membership`` does) and fires only the rules whose two input
+    sets are nonzero on the inputs' sample cells. Defuzzification
+    integrates, by trapezoids, scikit-fuzzy's aggregate: the max of the
+    clipped output sets at the universe samples and at the points where
+    each sampled set crosses its clip level, interpolated linearly between
+    them. Each clipped set is a polyline of a few vertices (the samples
+    where the sampled set bends, and the crossings); a sweep over all their
+    vertices integrates each stretch on which one set is the max as one
+    trapezoid, and only where the max switches sets does it integrate the
+    chord across the cell of samples around the switch. The cost grows with
+    the number of vertices, not of samples.
 
     Parameters
     ----------
@@ -374,9 +582,9 @@ def fuzzy_surface_pose(s_n, ds_n, rules):
     Returns
     -------
     float
-        The crisp output, equal to :mod:`skfuzzy.control`'s centroid; NaN if
-        an input is NaN, 0 if no rule fires (where scikit-fuzzy gives no
-        output).
+        The crisp output, equal to :mod:`skfuzzy.control`'s centroid (to
+        rounding); NaN if an input is NaN, 0 if no rule fires (where
+        scikit-fuzzy gives no output).
     """
     if s_n != s_n or ds_n != ds_n:
         return np.nan
@@ -386,96 +594,130 @@ def fuzzy_surface_pose(s_n, ds_n, rules):
     table = int(rules[_TABLE])
     grid_s, mf_s = int(rules[_GRID_S]), int(rules[_MF_S])
     grid_ds, mf_ds = int(rules[_GRID_DS]), int(rules[_MF_DS])
-    grid, mf, support = (int(rules[_GRID_OUT]), int(rules[_MF_OUT]),
-                         int(rules[_SUPPORT]))
+    grid, vertices = int(rules[_GRID_OUT]), int(rules[_VERTICES])
 
-    # Fuzzification: linear interpolation of the sampled input sets.
+    # Fuzzification: linear interpolation of the sampled input sets, with
+    # one weight per input for all its sets.
     xs = rules[grid_s:grid_s + count_s]
     s_n = min(max(s_n, xs[0]), xs[count_s - 1])
-    ks = _cell(xs, count_s, s_n)
+    ks = _cell(xs, count_s, rules[_SCALE_S], s_n)
+    weight_s = (s_n - xs[ks]) / (xs[ks + 1] - xs[ks])
     xd = rules[grid_ds:grid_ds + count_ds]
     ds_n = min(max(ds_n, xd[0]), xd[count_ds - 1])
-    kd = _cell(xd, count_ds, ds_n)
-    scratch = np.empty(n_ds + 3 * n_out)
+    kd = _cell(xd, count_ds, rules[_SCALE_DS], ds_n)
+    weight_ds = (ds_n - xd[kd]) / (xd[kd + 1] - xd[kd])
+    clipped = int(rules[_CLIPPED])
+    stride = n_out * clipped
+    needed = n_ds + 6 * n_out + 3 * stride
+    scratch = np.empty(needed)
+    # Only the sets nonzero on the inputs' cells can fire, and only rules
+    # with both memberships nonzero can raise a clip level above zero.
     mu_ds = scratch[:n_ds]
-    for j in range(n_ds):
+    nonzero_ds = int(rules[_NONZERO_DS]) + kd * int(rules[_WIDTH_DS])
+    for n in range(int(rules[nonzero_ds])):
+        j = int(rules[nonzero_ds + 1 + n])
         row = mf_ds + j * count_ds + kd
-        mu_ds[j] = _interp(xd[kd], xd[kd + 1], rules[row], rules[row + 1],
-                           ds_n)
+        mu_ds[j] = rules[row] + (rules[row + 1] - rules[row]) * weight_ds
 
-    # Inference: AND = min, accumulation = max; only rules with both
-    # memberships nonzero can raise a clip level above zero.
+    # Inference: AND = min, accumulation = max.
     cut = scratch[n_ds:n_ds + n_out]
     for t in range(n_out):
         cut[t] = 0.0
-    for i in range(n_s):
+    nonzero_s = int(rules[_NONZERO_S]) + ks * int(rules[_WIDTH_S])
+    for n in range(int(rules[nonzero_s])):
+        i = int(rules[nonzero_s + 1 + n])
         row = mf_s + i * count_s + ks
-        mu = _interp(xs[ks], xs[ks + 1], rules[row], rules[row + 1], s_n)
-        if mu > 0.0:
-            for j in range(n_ds):
-                if mu_ds[j] > 0.0:
-                    level = int(rules[table + i * n_ds + j])
-                    cut[level] = max(cut[level], min(mu, mu_ds[j]))
+        mu = rules[row] + (rules[row + 1] - rules[row]) * weight_s
+        for m in range(int(rules[nonzero_ds])):
+            j = int(rules[nonzero_ds + 1 + m])
+            level = int(rules[table + i * n_ds + j])
+            cut[level] = max(cut[level], min(mu, mu_ds[j]))
 
-    # The clipped output sets: offset of each sampled set and its level.
-    base = np.empty(n_out, dtype=np.int64)
-    level_of = scratch[n_ds + n_out:n_ds + 2 * n_out]
-    nodes = scratch[n_ds + 2 * n_out:]
+    # Each active set clipped at its level, as a polyline: its vertices
+    # (but those inside a stretch clipped flat) and the points where a
+    # segment crosses the level (scikit-fuzzy adds them to the universe),
+    # each with the slope of the piece that follows it; before them a
+    # zero from the universe's start, after them +inf.
+    x = rules[grid:grid + count]
+    start = n_ds + n_out
+    qx = scratch[start:start + stride]
+    qy = scratch[start + stride:start + 2 * stride]
+    qs = scratch[start + 2 * stride:start + 3 * stride]
+    start += 3 * stride
+    left = scratch[start:start + 2 * n_out]
+    right = scratch[start + 2 * n_out:start + 4 * n_out]
+    passed = scratch[start + 4 * n_out:]
     n_active = 0
-    first, last = count - 2, 0
+    x0 = np.inf
     for t in range(n_out):
-        if cut[t] > 0.0:
-            base[n_active] = mf + t * count
-            level_of[n_active] = cut[t]
-            n_active += 1
-            first = min(first, int(rules[support + 2 * t]) - 1)
-            last = max(last, int(rules[support + 2 * t + 1]))
+        level = cut[t]
+        if level <= 0.0:
+            continue
+        at, height = vertices + t * _VERTEX_STRIDE + _AT, \
+            vertices + t * _VERTEX_STRIDE + _HEIGHT
+        slopes, runs = vertices + t * _VERTEX_STRIDE + _SLOPES, \
+            vertices + t * _VERTEX_STRIDE + _RUNS
+        n_vertices = int(rules[vertices + t * _VERTEX_STRIDE])
+        q = n_active * clipped
+        qx[q], qy[q], qs[q] = x[0], 0.0, 0.0
+        xk, m = rules[at], rules[height]
+        qx[q + 1], qy[q + 1] = xk, min(level, m)
+        x0 = min(x0, xk)
+        n = 2
+        for i in range(1, n_vertices):
+            xk0, m0 = xk, m
+            xk, m = rules[at + i], rules[height + i]
+            slope = rules[slopes + i - 1]
+            if (m >= level) != (m0 >= level):
+                # The samples between two vertices lie on their chord.
+                # Where rounding puts the crossing on a vertex, the level
+                # is that vertex's value to within rounding too.
+                xc = xk0 + (level - m0) * rules[runs + i - 1]
+                qs[q + n - 1] = slope if m0 < level else 0.0
+                qx[q + n] = min(max(xc, xk0), xk)
+                qy[q + n] = level
+                n += 1
+            if m >= level and qy[q + n - 1] == level and i + 1 < n_vertices:
+                continue    # inside a stretch clipped flat
+            qs[q + n - 1] = 0.0 if m >= level else slope
+            qx[q + n], qy[q + n] = xk, min(level, m)
+            n += 1
+        # After its last vertex a polyline stays zero (that vertex is a
+        # zero but at the universe's end, where the sweep stops).
+        qs[q + n - 1] = 0.0
+        qx[q + n] = np.inf
+        passed[n_active] = 1.0
+        n_active += 1
     if n_active == 0:
         return 0.0
-    first, last = max(first, 0), min(last, count - 2)
 
-    # Defuzzification over the cells where an active set is nonzero; each
-    # cell is split where a set crosses its clip level (scikit-fuzzy adds
-    # those points to the universe) and integrated as trapezoids (zero
-    # widths and heights add exact zeros, as scikit-fuzzy's skipped ones).
-    x = rules[grid:grid + count]
+    # Sweep the vertices of all polylines in order. Between two of them
+    # every clipped set is linear, so the aggregate is one set's line
+    # wherever one set is the max at both ends; elsewhere
+    # _switching_interval integrates it.
+    scale = rules[_SCALE_OUT]
     moment, area = 0.0, 0.0
-    x0 = x[first]
-    y0 = 0.0
-    for a in range(n_active):
-        y0 = max(y0, min(level_of[a], rules[base[a] + first]))
-    for k in range(first, last + 1):
-        x1 = x[k + 1]
-        y1 = 0.0
-        n_nodes = 0
-        for a in range(n_active):
-            level = level_of[a]
-            m0, m1 = rules[base[a] + k], rules[base[a] + k + 1]
-            y1 = max(y1, min(level, m1))
-            if (m0 >= level) != (m1 >= level):
-                xc = x0 + (level - m0) * (x1 - x0) / (m1 - m0)
-                if x0 < xc < x1:
-                    # Insertion sort: a cell holds at most n_out crossings.
-                    n = n_nodes
-                    while n > 0 and nodes[n - 1] > xc:
-                        nodes[n] = nodes[n - 1]
-                        n -= 1
-                    nodes[n] = xc
-                    n_nodes += 1
-        xa, ya = x0, y0
-        for n in range(n_nodes):
-            xb = nodes[n]
-            yb = 0.0
+    y0, x1 = _sweep_to(x0, qx, qy, qs, clipped, passed, n_active, left)
+    while x1 < np.inf:
+        y1, following = _sweep_to(x1, qx, qy, qs, clipped, passed,
+                                  n_active, right)
+        if x1 > x0:
+            one_line = False
             for a in range(n_active):
-                m = _interp(x0, x1, rules[base[a] + k], rules[base[a] + k + 1],
-                            xb)
-                yb = max(yb, min(level_of[a], m))
-            area += (xb - xa) * (ya + yb)
-            moment += (xb - xa) * (xa * (2.0 * ya + yb) + xb * (ya + 2.0 * yb))
-            xa, ya = xb, yb
-        area += (x1 - xa) * (ya + y1)
-        moment += (x1 - xa) * (xa * (2.0 * ya + y1) + x1 * (ya + 2.0 * y1))
-        x0, y0 = x1, y1
+                if left[a] == y0 and right[a] == y1:
+                    one_line = True
+                    break
+            if one_line:
+                area += (x1 - x0) * (y0 + y1)
+                moment += (x1 - x0) * (x0 * (2.0 * y0 + y1)
+                                       + x1 * (y0 + 2.0 * y1))
+            else:
+                twice_area, six_moment = _switching_interval(
+                    x0, y0, x1, y1, left, n_active, x, count, scale)
+                area += twice_area
+                moment += six_moment
+        x0, y0, x1 = x1, y1, following
+        left, right = right, left
     # Trapezoid area = width (ya + yb) / 2, first moment = width (...) / 6.
     return (moment / 6.0) / max(0.5 * area, _EPS)
 

@@ -298,6 +298,74 @@ def test_user_sets_and_universes_match_skfuzzy():
                                rtol=0, atol=1e-9)
 
 
+def level_inputs(sets, low, high):
+    """Inputs at which one of `sets` has membership exactly 0.5 or 1, or
+    is barely nonzero: clip levels on a set's vertex or a sample."""
+    values = []
+    for a, b, c in sets.values():
+        for level in (1e-17, 1e-9, 0.5, 1.0):
+            values += [a + level * (b - a), c - level * (c - b)]
+    return np.unique(np.clip(values, low, high))
+
+
+def test_overlapping_shoulder_output_sets_match_skfuzzy():
+    # Three output sets overlap at 0.05..0.2 (up to four where R begins),
+    # so the max passes between three clipped sets; L is a shoulder at the
+    # universe's start, C one inside it, R peaks beyond its end, A's peak
+    # lies between samples.
+    rules = FuzzyRules(
+        surface_sets={"N": (-1, -1, 0.3), "Z": (-0.8, 0.1, 0.9),
+                      "P": (-0.2, 1, 1)},
+        derivative_sets={"N": (-1, -1, 0.2), "Z": (-0.6, -0.05, 0.7),
+                         "P": (-0.3, 1, 1)},
+        output_sets={"L": (-1.5, -1.5, 0.2), "A": (-0.6, 0.013, 0.77),
+                     "B": (-0.31, 0.2, 0.41), "C": (0.05, 0.05, 1.0),
+                     "R": (0.3, 1.9, 2.2)},
+        table=[["L", "A", "B"], ["A", "B", "C"], ["B", "C", "R"]],
+        output_universe=(-1.5, 1.5, 83))
+    rng = np.random.default_rng(3)
+    s_n = np.concatenate([rng.uniform(-1, 1, 150),
+                          level_inputs(rules.surface_sets, -1, 1)])
+    ds_n = np.concatenate([rng.uniform(-1, 1, 150),
+                           level_inputs(rules.derivative_sets, -1, 1)])
+    s_n, ds_n = (a.ravel() for a in np.meshgrid(s_n, ds_n[::4],
+                                                 indexing="ij"))
+    np.testing.assert_allclose(fuzzy_surface(s_n, ds_n, rules),
+                               skfuzzy_reference(s_n, ds_n, rules),
+                               rtol=0, atol=1e-9)
+
+
+def test_max_through_three_sets_between_vertices_matches_skfuzzy():
+    # Wide sets: where C is clipped flat between A falling and B rising,
+    # the max passes A -> C -> B with no vertex of any set in between.
+    rules = FuzzyRules(
+        surface_sets={"U": (-3, 0, 3), "V": (-1, -1, 1)},
+        derivative_sets={"W": (-3, 0, 3), "X": (-1, 1, 1)},
+        output_sets={"A": (-1.5, -1.5, 1.5), "B": (-1.5, 1.5, 1.5),
+                     "C": (-1.5, 0.0, 1.5)},
+        table=[["A", "B"], ["C", "C"]], output_universe=(-1.5, 1.5, 61))
+    s_n, ds_n = np.meshgrid(np.linspace(-0.6, 0.0, 13),
+                            np.linspace(0.5, 1.0, 11), indexing="ij")
+    np.testing.assert_allclose(fuzzy_surface(s_n, ds_n, rules),
+                               skfuzzy_reference(s_n, ds_n, rules),
+                               rtol=0, atol=1e-9)
+
+
+def test_many_narrow_output_sets_match_skfuzzy():
+    # 28 output sets, more than the kernel keeps in its stack scratch, off
+    # the samples and overlapping their neighbours.
+    sets = {f"o{k}": (-1.5 + 0.1 * k, -1.45 + 0.1 * k + 0.013 * (k % 3),
+                      -1.3 + 0.1 * k) for k in range(28)}
+    names = list(sets)
+    rules = FuzzyRules(output_sets=sets, table=[
+        [names[(4 * i + 3 * j) % 28] for j in range(7)] for i in range(7)])
+    rng = np.random.default_rng(4)
+    s_n, ds_n = rng.uniform(-1, 1, (2, 300))
+    np.testing.assert_allclose(fuzzy_surface(s_n, ds_n, rules),
+                               skfuzzy_reference(s_n, ds_n, rules),
+                               rtol=0, atol=1e-9)
+
+
 def test_default_sampling_is_close_to_continuous_inference():
     fine = FuzzyRules(output_universe=(-1.5, 1.5, 3001))
     s_n, ds_n = np.meshgrid(GRID, GRID + 0.0123, indexing="ij")
