@@ -352,8 +352,8 @@ def test_max_through_three_sets_between_vertices_matches_skfuzzy():
 
 
 def test_many_narrow_output_sets_match_skfuzzy():
-    # 28 output sets, more than the kernel keeps in its stack scratch, off
-    # the samples and overlapping their neighbours.
+    # 28 output sets, their peaks off the samples, each overlapping its
+    # neighbours.
     sets = {f"o{k}": (-1.5 + 0.1 * k, -1.45 + 0.1 * k + 0.013 * (k % 3),
                       -1.3 + 0.1 * k) for k in range(28)}
     names = list(sets)
