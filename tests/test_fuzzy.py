@@ -11,6 +11,7 @@ import warnings
 import control as ct
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from flexforce.blocks import fuzzy
 from flexforce.blocks.fuzzy import (DEFAULT, INPUT_LABELS, OUTPUT_LABELS,
@@ -518,3 +519,128 @@ def test_rules_are_read_only_and_pickle():
     copy = pickle.loads(pickle.dumps(params))
     np.testing.assert_array_equal(copy.pack(), params.pack())
     assert copy.fuzzy_rules == DEFAULT
+
+
+def _universes(min_count, max_count):
+    """(low, high, count) with a span of 0.5 to 4 around zero."""
+    return st.tuples(st.floats(-2.0, -0.25), st.floats(0.25, 2.0),
+                     st.integers(min_count, max_count))
+
+
+@st.composite
+def _triangle(draw, universe):
+    """A triangle (a, b, c) on `universe`: vertices on samples or off them,
+    shoulders and a == b or b == c, up to half a span past either end,
+    or narrower than a sample step."""
+    low, high, count = universe
+    grid = np.linspace(low, high, count)
+    span, step = high - low, (high - low) / (count - 1)
+    point = st.one_of(st.sampled_from(list(grid)),
+                      st.floats(low - 0.5 * span, high + 0.5 * span))
+    kind = draw(st.sampled_from(["free", "left shoulder", "right shoulder",
+                                 "narrow"]))
+    if kind == "narrow":
+        k = draw(st.integers(0, count - 1))
+        a = grid[k] - draw(st.floats(0.01, 1.5)) * step
+        c = grid[k] + draw(st.floats(0.01, 1.5)) * step
+        b = draw(st.one_of(st.just(grid[k]), st.floats(a, c)))
+        return a, b, c
+    a, b, c = sorted(draw(point) for _ in range(3))
+    if kind == "left shoulder":
+        b = a
+    elif kind == "right shoulder":
+        b = c
+    return a, b, c
+
+
+@st.composite
+def _sets(draw, universe, prefix, min_sets, max_sets):
+    """min_sets to max_sets valid triangles, each nonzero at some sample
+    (what FuzzyRules accepts), labelled prefix0, prefix1, ..."""
+    import skfuzzy
+    grid = np.linspace(*universe)
+    n_sets = draw(st.integers(min_sets, max_sets))
+    sets = {}
+    for k in range(n_sets):
+        a, b, c = draw(_triangle(universe).filter(
+            lambda abc: abc[0] < abc[2]
+            and np.any(skfuzzy.trimf(grid, abc) > 0)))
+        sets[f"{prefix}{k}"] = (a, b, c)
+    return sets
+
+
+@st.composite
+def _random_rules(draw):
+    universes = [draw(_universes(5, 61)), draw(_universes(5, 61)),
+                 draw(_universes(11, 201))]
+    surface = draw(_sets(universes[0], "s", 2, 5))
+    derivative = draw(_sets(universes[1], "d", 2, 5))
+    output = draw(_sets(universes[2], "o", 2, 6))
+    labels = list(output)
+    table = [[draw(st.sampled_from(labels)) for _ in derivative]
+             for _ in surface]
+    return FuzzyRules(surface_sets=surface, derivative_sets=derivative,
+                      output_sets=output, table=table,
+                      surface_universe=universes[0],
+                      derivative_universe=universes[1],
+                      output_universe=universes[2])
+
+
+def _input_values(draw, sets, universe, n_points):
+    """Inputs anywhere in (and a little past) the universe, on its samples,
+    on set vertices, and where a set is exactly 0.5 or barely nonzero."""
+    low, high, count = universe
+    grid = np.linspace(low, high, count)
+    special = [v for a, b, c in sets.values()
+               for v in (a, b, c, a + 0.5 * (b - a), c - 0.5 * (c - b),
+                         a + 1e-12 * (b - a))]
+    value = st.one_of(st.floats(low - 0.1, high + 0.1),
+                      st.sampled_from(list(grid)), st.sampled_from(special))
+    return [draw(value) for _ in range(n_points)]
+
+
+@settings(max_examples=30)
+@given(rules=_random_rules(), data=st.data())
+def test_random_rules_match_skfuzzy(rules, data):
+    s_n = _input_values(data.draw, rules.surface_sets,
+                        rules.surface_universe, 4)
+    ds_n = _input_values(data.draw, rules.derivative_sets,
+                         rules.derivative_universe, 4)
+    sim = skfuzzy_system(rules)
+    output = next(iter(sim.ctrl.consequents))
+    low, high, _ = rules.output_universe
+    for s, ds in zip(s_n, ds_n):
+        sim.input["S_n"], sim.input["dS_n"] = s, ds
+        sim.compute()
+        # Where no rule fires scikit-fuzzy (lenient by default) gives no
+        # output; the kernel gives 0.
+        reference = sim.output.get("sgn", 0.0)
+        # scikit-fuzzy rounds a crossing of clip level l and then samples
+        # the set there, a relative error of about eps / l in the height of
+        # that set's clipped plateau (see the test below): allowed for.
+        cuts = [term.membership_value[sim] for term in output.terms.values()]
+        smallest = min([cut for cut in cuts if cut], default=1.0)
+        atol = 1e-9 + 2 * np.finfo(float).eps * (high - low) / smallest
+        assert fuzzy_surface(s, ds, rules) == pytest.approx(reference,
+                                                            abs=atol)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "scikit-fuzzy rounds the crossing of a tiny clip level and samples the "
+    "set there; the kernel puts the crossing exactly at the level"))
+def test_tiny_clip_level_matches_skfuzzy():
+    # Found by test_random_rules_match_skfuzzy, minimised. At s_n = -1 +
+    # 1e-13 the one rule fires at l = 2e-13; the clipped shoulder L is a
+    # plateau on [-1, x_c], x_c where L falls through l. scikit-fuzzy
+    # computes x_c = -1 + (l - 1) * 0.08 / (0 - 1), rounded by ~eps * 0.08,
+    # and then L's interpolant at x_c, which is l off by ~1e-3 relative:
+    # its plateau slants and its centroid moves by 1.1e-5.
+    rules = FuzzyRules(surface_sets={"N": (-1.0, -0.5, -0.5)},
+                       derivative_sets={"N": (-1.0, -1.0, 0.5)},
+                       output_sets={"L": (-1.0, -1.0, -0.92)},
+                       table=[["L"]], surface_universe=(-1.0, 1.0, 5),
+                       derivative_universe=(-1.0, 2.0, 5),
+                       output_universe=(-1.0, 1.0, 26))
+    s_n = -1 + 1e-13
+    assert fuzzy_surface(s_n, 0.0, rules) == pytest.approx(
+        skfuzzy_point(skfuzzy_system(rules), s_n, 0.0), abs=1e-9)
