@@ -606,21 +606,32 @@ def test_random_rules_match_skfuzzy(rules, data):
                         rules.surface_universe, 4)
     ds_n = _input_values(data.draw, rules.derivative_sets,
                          rules.derivative_universe, 4)
+    import skfuzzy
     sim = skfuzzy_system(rules)
-    output = next(iter(sim.ctrl.consequents))
+    # Uncached: on a repeated input scikit-fuzzy restores its last output,
+    # stale where no rule fires there.
+    sim.cache = False
     low, high, _ = rules.output_universe
+    surface = rules.memberships("surface").values()
+    derivative = rules.memberships("derivative").values()
     for s, ds in zip(s_n, ds_n):
         sim.input["S_n"], sim.input["dS_n"] = s, ds
         sim.compute()
         # Where no rule fires scikit-fuzzy (lenient by default) gives no
         # output; the kernel gives 0.
         reference = sim.output.get("sgn", 0.0)
-        # scikit-fuzzy rounds a crossing of clip level l and then samples
-        # the set there, a relative error of about eps / l in the height of
-        # that set's clipped plateau (see the test below): allowed for.
-        cuts = [term.membership_value[sim] for term in output.terms.values()]
-        smallest = min([cut for cut in cuts if cut], default=1.0)
-        atol = 1e-9 + 2 * np.finfo(float).eps * (high - low) / smallest
+        # scikit-fuzzy rounds the crossing of a clip level and then samples
+        # the set there, which puts an error of about eps into the height
+        # of that set's clipped plateau (see the test below); on an
+        # aggregate of height l that moves the centroid by ~eps span / l.
+        s_in = np.clip(s, *rules.surface_universe[:2])
+        ds_in = np.clip(ds, *rules.derivative_universe[:2])
+        largest = max(min(skfuzzy.interp_membership(
+            rules.universe("surface"), mf_s, s_in), skfuzzy.interp_membership(
+            rules.universe("derivative"), mf_ds, ds_in))
+            for mf_s in surface for mf_ds in derivative)
+        atol = 1e-9 + 2 * np.finfo(float).eps * (high - low) / max(
+            largest, np.finfo(float).tiny)
         assert fuzzy_surface(s, ds, rules) == pytest.approx(reference,
                                                             abs=atol)
 
@@ -630,11 +641,12 @@ def test_random_rules_match_skfuzzy(rules, data):
     "set there; the kernel puts the crossing exactly at the level"))
 def test_tiny_clip_level_matches_skfuzzy():
     # Found by test_random_rules_match_skfuzzy, minimised. At s_n = -1 +
-    # 1e-13 the one rule fires at l = 2e-13; the clipped shoulder L is a
+    # 1e-13 the one rule fires at l = 2.0e-13; the clipped shoulder L is a
     # plateau on [-1, x_c], x_c where L falls through l. scikit-fuzzy
     # computes x_c = -1 + (l - 1) * 0.08 / (0 - 1), rounded by ~eps * 0.08,
-    # and then L's interpolant at x_c, which is l off by ~1e-3 relative:
-    # its plateau slants and its centroid moves by 1.1e-5.
+    # and then L's interpolant at x_c, 1.7e-3 below l: its plateau slants
+    # and its centroid moves by 1.1e-5. The kernel's -0.96 is the exact
+    # centroid of the flat plateau.
     rules = FuzzyRules(surface_sets={"N": (-1.0, -0.5, -0.5)},
                        derivative_sets={"N": (-1.0, -1.0, 0.5)},
                        output_sets={"L": (-1.0, -1.0, -0.92)},
