@@ -584,7 +584,10 @@ def fuzzy_surface_pose(s_n, ds_n, rules):
     float
         The crisp output, equal to :mod:`skfuzzy.control`'s centroid (to
         rounding); NaN if an input is NaN, 0 if no rule fires (where
-        scikit-fuzzy gives no output).
+        scikit-fuzzy gives no output). Where every clip level l is tiny,
+        scikit-fuzzy's rounding of the crossings moves its centroid by up
+        to ~eps * span / l (1e-5 at l = 2e-13); the kernel puts each
+        crossing exactly at its level.
     """
     if s_n != s_n or ds_n != ds_n:
         return np.nan
@@ -630,8 +633,8 @@ def fuzzy_surface_pose(s_n, ds_n, rules):
         mu = rules[row] + (rules[row + 1] - rules[row]) * weight_s
         for m in range(int(rules[nonzero_ds])):
             j = int(rules[nonzero_ds + 1 + m])
-            level = int(rules[table + i * n_ds + j])
-            cut[level] = max(cut[level], min(mu, mu_ds[j]))
+            out_set = int(rules[table + i * n_ds + j])
+            cut[out_set] = max(cut[out_set], min(mu, mu_ds[j]))
 
     # Each active set clipped at its level, as a polyline: its vertices
     # (but those inside a stretch clipped flat) and the points where a
