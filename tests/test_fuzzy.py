@@ -622,8 +622,8 @@ def test_random_rules_match_skfuzzy(rules, data):
         reference = sim.output.get("sgn", 0.0)
         # scikit-fuzzy rounds the crossing of a clip level and then samples
         # the set there, which puts an error of about eps into the height
-        # of that set's clipped plateau (see the test below); on an
-        # aggregate of height l that moves the centroid by ~eps span / l.
+        # of that set's clipped plateau; on an aggregate of height l that
+        # moves the centroid by ~eps span / l (test_tiny_clip_level_...).
         s_in = np.clip(s, *rules.surface_universe[:2])
         ds_in = np.clip(ds, *rules.derivative_universe[:2])
         largest = max(min(skfuzzy.interp_membership(
@@ -636,17 +636,14 @@ def test_random_rules_match_skfuzzy(rules, data):
                                                             abs=atol)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "scikit-fuzzy rounds the crossing of a tiny clip level and samples the "
-    "set there; the kernel puts the crossing exactly at the level"))
-def test_tiny_clip_level_matches_skfuzzy():
+def test_tiny_clip_level_gives_the_flat_plateaus_centroid():
     # Found by test_random_rules_match_skfuzzy, minimised. At s_n = -1 +
     # 1e-13 the one rule fires at l = 2.0e-13; the clipped shoulder L is a
-    # plateau on [-1, x_c], x_c where L falls through l. scikit-fuzzy
-    # computes x_c = -1 + (l - 1) * 0.08 / (0 - 1), rounded by ~eps * 0.08,
-    # and then L's interpolant at x_c, 1.7e-3 below l: its plateau slants
-    # and its centroid moves by 1.1e-5. The kernel's -0.96 is the exact
-    # centroid of the flat plateau.
+    # plateau of height l on [-1, x_c], x_c = -0.92 - 0.08 l where L falls
+    # through l, then a triangle of width 0.08 l: the centroid is -0.96 to
+    # within 1e-14. scikit-fuzzy is 1.1e-5 off here: it rounds x_c and then
+    # reads L's interpolant there, 1.7e-3 below l, which slants its
+    # plateau (the allowance of test_random_rules_match_skfuzzy).
     rules = FuzzyRules(surface_sets={"N": (-1.0, -0.5, -0.5)},
                        derivative_sets={"N": (-1.0, -1.0, 0.5)},
                        output_sets={"L": (-1.0, -1.0, -0.92)},
@@ -654,5 +651,4 @@ def test_tiny_clip_level_matches_skfuzzy():
                        derivative_universe=(-1.0, 2.0, 5),
                        output_universe=(-1.0, 1.0, 26))
     s_n = -1 + 1e-13
-    assert fuzzy_surface(s_n, 0.0, rules) == pytest.approx(
-        skfuzzy_point(skfuzzy_system(rules), s_n, 0.0), abs=1e-9)
+    assert fuzzy_surface(s_n, 0.0, rules) == pytest.approx(-0.96, abs=1e-12)
