@@ -591,7 +591,7 @@ def fuzzy_surface_pose(s_n, ds_n, rules):
     """
     if s_n != s_n or ds_n != ds_n:
         return np.nan
-    n_s, n_ds, n_out = int(rules[_N_S]), int(rules[_N_DS]), int(rules[_N_OUT])
+    n_ds, n_out = int(rules[_N_DS]), int(rules[_N_OUT])
     count_s, count_ds = int(rules[_COUNT_S]), int(rules[_COUNT_DS])
     count = int(rules[_COUNT_OUT])
     table = int(rules[_TABLE])
