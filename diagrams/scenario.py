@@ -339,6 +339,23 @@ class Scenario:
         """Return a copy with whole fields replaced (dataclasses.replace)."""
         return dataclasses.replace(self, **changes)
 
+    def shortened(self, horizon):
+        """Return a copy that runs for `horizon` seconds.
+
+        The metrics' steady windows start at the task's settling time; a
+        run shorter than twice it measures its second half instead, so
+        that a short run (an example's smoke run) shows numbers rather
+        than none.
+
+        Parameters
+        ----------
+        horizon : float
+            Simulated time, s.
+        """
+        return self.replace(task=dataclasses.replace(
+            self.task, horizon=horizon,
+            settling_time=min(self.task.settling_time, horizon / 2)))
+
 
 def default_scenario():
     """The paper's task: design.md sections 4 and 12."""

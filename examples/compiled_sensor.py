@@ -165,10 +165,7 @@ def main(argv=None):
                         help="output folder")
     args = parser.parse_args(argv)
     out = Path(args.out)
-    scenario = default_scenario()
-    scenario = scenario.replace(task=dataclasses.replace(
-        scenario.task, horizon=args.horizon,
-        settling_time=min(scenario.task.settling_time, args.horizon / 2)))
+    scenario = default_scenario().shortened(args.horizon)
     sensor = lowpass_force_sensor(time_constant=TIME_CONSTANT,
                                   bias=args.bias)
     diagram = filtered_diagram(scenario, sensor)

@@ -21,7 +21,6 @@ a 2-core machine, depending on its load).
 """
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -153,12 +152,7 @@ def main(argv=None):
                         help="output folder")
     args = parser.parse_args(argv)
     out = Path(args.out)
-    scenario = default_scenario()
-    # The metrics' steady windows start at the settling time; a short run
-    # measures its second half.
-    scenario = scenario.replace(task=dataclasses.replace(
-        scenario.task, horizon=args.horizon,
-        settling_time=min(scenario.task.settling_time, args.horizon / 2)))
+    scenario = default_scenario().shortened(args.horizon)
     diagram = custom_diagram(scenario, args.horizon, args.noise, args.seed)
     try:
         drawn = write_diagram(diagram, out / "diagram.svg")

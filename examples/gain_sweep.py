@@ -14,7 +14,6 @@ instead of staying empty.
 """
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 from flexforce.analysis.sweep import sweep
@@ -32,13 +31,7 @@ def main(argv=None):
 
     scenario = default_scenario()
     if args.horizon is not None:
-        # The metrics' steady windows start at the settling time; a short
-        # run measures its second half (as in examples/custom_block.py), so
-        # that the smoke run shows numbers instead of NaN.
-        scenario = scenario.replace(task=dataclasses.replace(
-            scenario.task, horizon=args.horizon,
-            settling_time=min(scenario.task.settling_time,
-                              args.horizon / 2)))
+        scenario = scenario.shortened(args.horizon)
     table = sweep(scenario,
                   ["stc_lambda=20:80:3", "stc_alpha=log:300:1200:3"],
                   out_dir=args.out, overwrite=True)

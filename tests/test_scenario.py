@@ -195,3 +195,13 @@ def test_an_unknown_option_is_reported_with_its_subcommand_usage(
     err = capsys.readouterr().err
     assert err.startswith(usage)
     assert err.rstrip().endswith("error: unrecognized arguments: --bogus")
+
+
+def test_a_shortened_scenario_measures_the_second_half_of_a_short_run():
+    scenario = default_scenario()
+    short = scenario.shortened(0.4)
+    assert (short.task.horizon, short.task.settling_time) == (0.4, 0.2)
+    long = scenario.shortened(3.0)
+    assert long.task.horizon == 3.0
+    assert long.task.settling_time == scenario.task.settling_time
+    assert long.plant == scenario.plant and long.stc == scenario.stc
