@@ -128,6 +128,24 @@ def test_an_unwritable_cache_compiles_in_a_temporary_directory(
     assert not list(fallback.glob("*.tmp"))
 
 
+@pytest.mark.parametrize("writable", [True, False])
+def test_the_compile_message_promises_only_a_cache_it_can_write(
+        writable, tmp_path, monkeypatch, capsys):
+    if writable:
+        cache_dir = tmp_path / "engine"
+    else:
+        (tmp_path / "file").write_text("")      # no directory can be made
+        cache_dir = tmp_path / "file" / "engine"
+    monkeypatch.setattr(codegen, "_TEMPORARY", [], raising=False)
+    forget(monkeypatch)
+    module, _ = codegen.load_module(SOURCE, cache_dir, True, lambda: None)
+    assert module.sixth(1.0) == 1.0 / 6.0
+    message, *warning = capsys.readouterr().err.splitlines()
+    assert "compiling the diagram" in message
+    assert ("later runs load it from" in message) == writable
+    assert bool(warning) == (not writable)
+
+
 def test_a_second_process_waits_for_the_compiling_one(tmp_path, capsys):
     # flock locks one open file against another, in one process as in two:
     # a thread stands for the process that compiles first.

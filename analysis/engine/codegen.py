@@ -409,11 +409,13 @@ def load_module(source, cache_dir, announce, check):
     if not _holds(path, data):
         if announce:
             # Before the check, which compiles every kernel that is not
-            # cached.
+            # cached. A cache that cannot be written is not promised here;
+            # _write_source's warning says where the code goes instead.
+            kept = (f"; later runs load it from {cache_dir}"
+                    if _can_create(cache_dir) else "")
             print(f"flexforce engine: compiling the diagram (first use; 20 "
-                  f"s to a minute, depending on the machine and its load; "
-                  f"later runs load it from {cache_dir})", file=sys.stderr,
-                  flush=True)
+                  f"s to a minute, depending on the machine and its "
+                  f"load{kept})", file=sys.stderr, flush=True)
         if path.exists():
             print(f"flexforce engine: {path} does not hold its source "
                   f"(damaged or edited); writing it again", file=sys.stderr,
@@ -421,6 +423,18 @@ def load_module(source, cache_dir, announce, check):
         check()
         path = _write_source(path, data)
     return import_module_file(path), False
+
+
+def _can_create(directory):
+    """Whether files can be created in `directory`, made if missing.
+
+    A full disk still fails later, when the source is written.
+    """
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return os.access(directory, os.W_OK | os.X_OK)
 
 
 def _holds(path, data):
