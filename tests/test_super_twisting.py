@@ -233,9 +233,10 @@ def test_check_gains_on_hand_worked_cases():
         (50.0, 4.0, 2.0, 2.0),   # k2 = L: neither
         (0.1, 0.1, 1.0, 0.0),    # no perturbation: both
         (40.0, 600.0, 1.0, 100.0),
+        (2.0, 3.5, 1.0, 1.0),    # k2 = 3 + 2/4 exactly: Moreno-Osorio is strict
     ]
     truth = [(True, False), (False, True), (True, False), (False, False),
-             (False, False), (True, True), (True, True)]
+             (False, False), (True, True), (True, True), (False, False)]
     for (lam, alpha, b, L), (want_levant, want_moreno) in zip(cases, truth):
         k1, k2 = lam / b, alpha / b
         assert levant(k1, k2, L) == want_levant
@@ -246,6 +247,43 @@ def test_check_gains_on_hand_worked_cases():
         assert check.k1 == pytest.approx(k1) and check.k2 == pytest.approx(k2)
         assert ("Levant satisfied" in str(check)) == want_levant
         assert ("Moreno-Osorio satisfied" in str(check)) == want_moreno
+
+
+def worst_lyapunov_rate(k1, k2, L, directions=4001):
+    """Largest ``|zeta1| V'`` of the Moreno-Osorio V on the unit circle.
+
+    With ``zeta = (|x1|^(1/2) sgn(x1), x2)`` the perturbed algorithm reads
+    ``zeta' = (A zeta + (0, |zeta1| rho)) / |zeta1|``, ``A = [[-k1/2, 1/2],
+    [-k2, 0]]``, so for ``V = zeta^T P zeta``, ``P = [[2 k2 + k1^2/2,
+    -k1/2], [-k1/2, 1]]``, ``|zeta1| V' = zeta^T (A^T P + P A) zeta + 2 rho
+    |zeta1| (P zeta)_2``; the worst ``|rho| <= L`` takes the sign that
+    makes the last term positive. The form is homogeneous of degree 2, so
+    the unit circle covers every zeta.
+    """
+    P = np.array([[2 * k2 + k1 ** 2 / 2, -k1 / 2], [-k1 / 2, 1.0]])
+    A = np.array([[-k1 / 2, 0.5], [-k2, 0.0]])
+    angles = np.linspace(0.0, np.pi, directions)
+    zeta = np.stack([np.cos(angles), np.sin(angles)])
+    nominal = np.einsum("in,ij,jn->n", zeta, A.T @ P + P @ A, zeta)
+    perturbation = 2 * L * np.abs(zeta[0]) * np.abs(P[1] @ zeta)
+    return np.max(nominal + perturbation)
+
+
+def test_moreno_osorio_verdict_makes_the_lyapunov_function_decrease():
+    # Independent of the formula: wherever check_gains accepts the gains,
+    # V must decrease along every perturbation |rho| <= L; gains just above
+    # the reported threshold are the hardest case it accepts.
+    rng = np.random.default_rng(6)
+    for _ in range(50):
+        k1, L = rng.uniform(0.2, 50.0), rng.uniform(0.1, 100.0)
+        (probe,) = check_gains(k1, 1.0, 1.0, L)
+        k2 = probe.moreno_osorio_k2_min * (1 + 1e-6)
+        (check,) = check_gains(k1, k2, 1.0, L)
+        assert check.moreno_osorio
+        assert worst_lyapunov_rate(k1, k2, L) < 0
+    # The reference itself can fail: with k2 below L the worst
+    # perturbation makes V grow.
+    assert worst_lyapunov_rate(10.0, 0.9, 1.0) > 0
 
 
 def test_check_gains_is_vectorised_over_joints():
