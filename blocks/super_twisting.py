@@ -363,8 +363,8 @@ def check_gains(lam, alpha, b, L):
     Raises
     ------
     ValueError
-        If an argument is not finite, breaks its bound, or the arguments do
-        not broadcast; the message names the argument.
+        If an argument is empty, not finite, breaks its bound, or the
+        arguments do not broadcast; the message names the argument.
 
     Examples
     --------
@@ -384,6 +384,9 @@ def check_gains(lam, alpha, b, L):
         if array.ndim != 1:
             raise ValueError(f"{name}: must be a number or a 1-D array (one "
                              f"value per joint), got shape {array.shape}")
+        if array.size == 0:
+            raise ValueError(f"{name}: must hold at least one value (one "
+                             f"per joint), got {value!r}")
         if not np.all(np.isfinite(array)):
             raise ValueError(f"{name}: must be finite, got {value!r}")
         if bound == "positive" and np.any(array <= 0):

@@ -310,6 +310,8 @@ def test_check_gains_is_vectorised_over_joints():
     ((40.0, 600.0, float("nan"), 10.0), "b"),
     ((40.0, 600.0, 1.0, -1.0), "L"),
     ((40.0, 600.0, (1.0, 2.0), (1.0, 2.0, 3.0)), "broadcast"),
+    # An empty report would pass report.levant.all() for no joint at all.
+    (([], 600.0, 1.0, 10.0), "lam: must hold at least one value"),
 ])
 def test_check_gains_rejects_bad_input(args, name):
     with pytest.raises(ValueError, match=name):
