@@ -314,7 +314,10 @@ def check_gains(lam, alpha, b, L):
 
     with ``x1 = S``. Two sufficient conditions for ``S = S' = 0`` to be
     reached in finite time are reported separately; neither is necessary,
-    and they accept different gains.
+    and they accept different gains. Both are for the plain sign, ``sgn =
+    sign(S)``: with the boundary layer or the fuzzy sign, sgn differs from
+    sign(S) inside ``|S| < phi``, and neither certificate covers the motion
+    there.
 
     - Levant's condition (design.md section 9)::
 
@@ -351,8 +354,11 @@ def check_gains(lam, alpha, b, L):
         lumped perturbation torque: what the equivalent control leaves
         uncancelled, chiefly the spring-torque estimation error ``K (q -
         q_hat)``, so that ``L`` is about ``K |q' - q_hat'| / b``, plus the
-        rates of unmodelled joint damping and motor friction and of any
-        mismatch between the controller's B, K and the plant's.
+        rates of unmodelled joint damping and viscous motor friction and of
+        any mismatch between the controller's B, K and the plant's. Coulomb
+        friction steps by ``2 F_c`` whenever theta' changes sign, which no
+        finite L bounds: each reversal restarts the convergence from a new
+        x2, outside what the check certifies.
 
     Returns
     -------
