@@ -164,8 +164,7 @@ def static_reference(params=None, name="reference", force_input=False,
         ddddp_d`` (each ``[0..2]``, derivatives zero) and ``F_d``; no
         inputs unless `force_input`.
     """
-    params = dataclasses.replace(params or StaticReferenceParams(),
-                                 **overrides)
+    params = StaticReferenceParams.replaced(params, **overrides)
     outputs = []
     for order in ("", "d", "dd", "ddd", "dddd"):
         outputs += signals(f"{order}p_d")
@@ -374,8 +373,7 @@ def linear_controller(params=None, name="controller", **overrides):
         dtheta_d, ddtheta_d, q_hat, sgn``, outputs ``tau, S``, states
         ``w``.
     """
-    params = dataclasses.replace(params or LinearControllerParams(),
-                                 **overrides)
+    params = LinearControllerParams.replaced(params, **overrides)
     inputs = []
     for signal in ("theta", "dtheta", "theta_d", "dtheta_d", "ddtheta_d",
                    "q_hat", "sgn"):
@@ -473,8 +471,7 @@ def linear_switching(params=None, name="sign", **overrides):
         The switching block's signals: input ``S``, outputs ``sgn, dS``,
         states ``S_lowpass``.
     """
-    params = dataclasses.replace(params or LinearSwitchingParams(),
-                                 **overrides)
+    params = LinearSwitchingParams.replaced(params, **overrides)
     return KernelSystem(params, update=linear_switching_update,
                         output=linear_switching_output, inputs=signals("S"),
                         outputs=signals("sgn") + signals("dS"),
@@ -560,7 +557,7 @@ def open_force_filter(params=None, name="force", **overrides):
         Input :data:`OPEN_INPUT` (``dx_raw``, m); the force PI's outputs
         ``dx, dx_d1 .. dx_d4`` and its filter states ``dx .. dx_d3``.
     """
-    params = dataclasses.replace(params or OpenFilterParams(), **overrides)
+    params = OpenFilterParams.replaced(params, **overrides)
     return KernelSystem(params, update=open_filter_update,
                         output=open_filter_output, inputs=[OPEN_INPUT],
                         outputs=DX_OUTPUTS, states=DX_OUTPUTS[:4], name=name,

@@ -236,7 +236,7 @@ def sliding_mode(params=None, name="controller", **overrides):
     >>> block.nstates, block.ninputs, block.noutputs
     (0, 21, 6)
     """
-    params = dataclasses.replace(params or SlidingModeParams(), **overrides)
+    params = SlidingModeParams.replaced(params, **overrides)
     from .system import KernelSystem
     return KernelSystem(params, update=None, output=sliding_mode_output,
                         inputs=_controller_inputs(),
@@ -368,7 +368,7 @@ def motor_pd(params=None, name="controller", **overrides):
     >>> block.input_labels[-3:]
     ['q_d[0]', 'q_d[1]', 'q_d[2]']
     """
-    params = dataclasses.replace(params or MotorPDParams(), **overrides)
+    params = MotorPDParams.replaced(params, **overrides)
     from .system import KernelSystem
     return KernelSystem(params, update=None, output=motor_pd_output,
                         inputs=_controller_inputs() + signals("q_d"),

@@ -110,7 +110,7 @@ def wall(params=None, name="wall", **overrides):
         outputs ``F`` (normal force, N) and ``f[0..2]`` (force vector on
         the wall).
     """
-    params = dataclasses.replace(params or WallParams(), **overrides)
+    params = WallParams.replaced(params, **overrides)
     from .system import KernelSystem
     return KernelSystem(params, update=None, output=wall_output,
                         inputs=signals("p") + signals("v"),

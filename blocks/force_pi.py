@@ -190,7 +190,7 @@ def force_pi(params=None, name="force", **overrides):
     >>> block.ninputs, block.noutputs, block.nstates
     (2, 5, 5)
     """
-    params = dataclasses.replace(params or ForcePIParams(), **overrides)
+    params = ForcePIParams.replaced(params, **overrides)
     from .system import KernelSystem
     return KernelSystem(params, update=force_pi_update,
                         output=force_pi_output, inputs=["F", "F_d"],

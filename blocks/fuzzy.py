@@ -1034,7 +1034,7 @@ def switching(params=None, name="sign", **overrides):
     >>> block.ninputs, block.noutputs, block.nstates
     (3, 6, 3)
     """
-    params = dataclasses.replace(params or SwitchingParams(), **overrides)
+    params = SwitchingParams.replaced(params, **overrides)
     from .system import KernelSystem
     return KernelSystem(params, update=switching_update,
                         output=switching_output, inputs=signals("S"),

@@ -187,7 +187,7 @@ def idm(params=None, name="idm", **overrides):
     >>> block.ninputs, block.noutputs
     (16, 9)
     """
-    params = dataclasses.replace(params or IDMParams(), **overrides)
+    params = IDMParams.replaced(params, **overrides)
     inputs = []
     for order in ORDERS:
         inputs += signals(f"{order}q_d")

@@ -310,7 +310,7 @@ def ikm(params=None, name="ikm", path=None, penetration_range=(-0.05, 0.05),
     The block adds no lag of its own; dx reaches it through the force PI's
     filter, whose group delay is 4 / w_f (27 ms at 150 rad/s).
     """
-    params = dataclasses.replace(params or IKMParams(), **overrides)
+    params = IKMParams.replaced(params, **overrides)
     if path is not None:
         check_path(params, path, penetration_range)
     inputs = []

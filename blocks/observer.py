@@ -299,7 +299,7 @@ def high_gain_observer(params=None, name="observer", **overrides):
     >>> observer.nstates, observer.ninputs, observer.noutputs
     (9, 12, 6)
     """
-    params = dataclasses.replace(params or ObserverParams(), **overrides)
+    params = ObserverParams.replaced(params, **overrides)
     from .system import KernelSystem
     return KernelSystem(
         params, update=observer_update, output=observer_output,

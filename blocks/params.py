@@ -136,6 +136,39 @@ class BlockParams:
     # Field names that are not their key's suffix (``lam`` -> ``lambda``).
     renamed: ClassVar[dict] = {}
 
+    @classmethod
+    def replaced(cls, params=None, **overrides):
+        """Return `params` (by default ``cls()``) with fields changed.
+
+        The block factories take their parameters this way.
+
+        Parameters
+        ----------
+        params : instance of this class, optional
+        **overrides
+            Field names and their new values.
+
+        Raises
+        ------
+        ValueError
+            If `params` is not an instance of this class, or an override
+            names no field of it (the message lists the fields).
+        """
+        if params is None:
+            params = cls()
+        elif not isinstance(params, cls):
+            raise ValueError(f"params: must be a {cls.__name__}, got "
+                             f"{params!r}")
+        names = [f.name for f in dataclasses.fields(cls)]
+        for name in overrides:
+            if name not in names:
+                close = difflib.get_close_matches(name, names, 3)
+                hint = f"; did you mean {close}?" if close else ""
+                raise ValueError(
+                    f"{name}: not a field of {cls.__name__}{hint} (its "
+                    f"fields are {', '.join(names)})")
+        return dataclasses.replace(params, **overrides)
+
     def key(self, field):
         """Return the flat params key of `field`, e.g. ``'stc_beta'``."""
         return self.prefix + self.renamed.get(field, field)

@@ -252,7 +252,7 @@ def flexible_joint_plant(params=None, name="plant", **overrides):
     >>> plant.nstates, plant.ninputs, plant.noutputs
     (12, 6, 18)
     """
-    params = dataclasses.replace(params or PlantParams(), **overrides)
+    params = PlantParams.replaced(params, **overrides)
     from .system import KernelSystem
     return KernelSystem(
         params, update=plant_update, output=plant_output,

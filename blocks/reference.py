@@ -171,7 +171,7 @@ def circle(params=None, name="reference", robot=None, right=True,
     ValueError
         If the circle leaves the robot's workspace.
     """
-    params = dataclasses.replace(params or CircleParams(), **overrides)
+    params = CircleParams.replaced(params, **overrides)
     if robot is not None:
         from .robot import inverse_kinematics
         try:

@@ -181,7 +181,7 @@ def encoder(params=None, name="encoder", **overrides):
     KernelSystem
         Input ``theta_true[0..2]``, output ``theta[0..2]``.
     """
-    params = dataclasses.replace(params or EncoderParams(), **overrides)
+    params = EncoderParams.replaced(params, **overrides)
     from .system import KernelSystem
     return KernelSystem(params, update=None, output=encoder_output,
                         inputs=signals("theta_true"),
@@ -257,7 +257,7 @@ def rate_sensor(params=None, name="rate_sensor", **overrides):
     KernelSystem
         Input ``dtheta_true[0..2]``, output ``dtheta[0..2]``.
     """
-    params = dataclasses.replace(params or RateNoiseParams(), **overrides)
+    params = RateNoiseParams.replaced(params, **overrides)
     from .system import KernelSystem
     return KernelSystem(params, update=None, output=rate_sensor_output,
                         inputs=signals("dtheta_true"),
@@ -336,7 +336,7 @@ def force_sensor(params=None, name="force_sensor", **overrides):
         Input ``f_true[0..2]`` (the wall's force vector); outputs ``F``
         (measured normal force) and ``f[0..2]`` (measured force vector).
     """
-    params = dataclasses.replace(params or ForceSensorParams(), **overrides)
+    params = ForceSensorParams.replaced(params, **overrides)
     from .system import KernelSystem
     return KernelSystem(params, update=None, output=force_sensor_output,
                         inputs=signals("f_true"),
@@ -389,7 +389,7 @@ def torque_limiter(params=None, name="actuator", **overrides):
         Input ``tau_cmd[0..2]`` (the controller's command), output
         ``tau[0..2]`` (the torque applied to the motors).
     """
-    params = dataclasses.replace(params or TorqueLimitParams(), **overrides)
+    params = TorqueLimitParams.replaced(params, **overrides)
     from .system import KernelSystem
     return KernelSystem(params, update=None, output=torque_limiter_output,
                         inputs=signals("tau_cmd"), outputs=signals("tau"),

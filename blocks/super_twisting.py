@@ -210,7 +210,7 @@ def super_twisting(params=None, name="controller", **overrides):
     >>> controller.params["stc_lambda"]
     array([50., 50., 50.])
     """
-    params = dataclasses.replace(params or SuperTwistingParams(), **overrides)
+    params = SuperTwistingParams.replaced(params, **overrides)
     inputs = []
     for signal in ("theta", "dtheta", "theta_d", "dtheta_d", "ddtheta_d",
                    "q_hat", "sgn"):

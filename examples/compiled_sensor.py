@@ -122,7 +122,7 @@ def lowpass_force_sensor(params=None, name="force_lpf", **overrides):
         Input ``F_true``, output ``F``, state ``F_filtered`` (0 at the
         task's start, when the force is 0).
     """
-    params = dataclasses.replace(params or LowPassParams(), **overrides)
+    params = LowPassParams.replaced(params, **overrides)
     from flexforce.blocks.system import KernelSystem
     return KernelSystem(params, update=lowpass_update, output=lowpass_output,
                         inputs=["F_true"], outputs=["F"],
