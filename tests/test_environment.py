@@ -46,6 +46,10 @@ def test_paper_task_force_at_two_centimetres():
 
 @given(points, velocities)
 @example(np.array([0.51, 0.0, 0.0]), np.array([-1.0, 0.0, 0.0]))
+# Out of contact the damper must not act, however fast the arm comes in:
+# just in front of the wall and on its rest surface (d = 0) F is 0.
+@example(np.array([0.4999, 0.0, 0.0]), np.array([5.0, 0.0, 0.0]))
+@example(np.array([0.5, 0.0, 0.0]), np.array([5.0, 0.0, 0.0]))
 def test_damping_never_pulls(p, v):
     # Damping 5000 N s/m: leaving faster than 2 m/s per metre of depth
     # would make K d + D d' negative.
