@@ -5,9 +5,16 @@ design.md section 4::
     p_d(t) = c + r (cos phi(t) u + sin phi(t) w),     F_d constant
 
 with (u, w) the plane's axes. The phase rate ramps in over ``ramp_time``
-with a smoothstep, ``phi' = s omega (3 tau^2 - 2 tau^3)``, ``tau = t /
-ramp_time``, and the phase is its exact integral, so that p_d and its four
-time derivatives are exact (Faa di Bruno's formula on phi's derivatives).
+T with a smoothstep, ``phi' = s omega (3 tau^2 - 2 tau^3)``, ``tau = t /
+T``, with s = ``direction`` and omega = 2 pi / ``period``; the phase is its
+exact integral, ``phi = phi0 + s omega T (tau^3 - tau^4 / 2)``, and ``phi0
++ s omega (t - T / 2)`` after the ramp. p_d and its four time
+derivatives are exact (Faa di Bruno's formula on phi's derivatives) on
+either side of t = T. Across it p_d, its velocity and its acceleration
+are continuous, but phi''' drops from -6 s omega / T^2 to 0: the jerk
+steps by ``6 r s omega / T^2`` along the tangent (3.8 m/s^3 in the paper's
+task), and the snap output, which holds no impulse, is not the jerk's
+derivative at that instant.
 """
 
 from __future__ import annotations
@@ -91,21 +98,28 @@ class CircleParams(BlockParams):
         return super().packed_field(name)
 
 
+_CENTRE, _RADIUS, _AXES, _PERIOD, _START_PHASE, _DIRECTION, _RAMP, _FORCE = (
+    CircleParams.layout.start[name]
+    for name in ("centre", "radius", "plane", "period", "start_phase",
+                 "direction", "ramp_time", "force"))
+
+
 @njit(cache=True)
 def _phase(t, p):
     """Phase and its first four time derivatives."""
-    omega = p[12] * 2.0 * math.pi / p[10]
-    ramp = p[13]
+    omega = p[_DIRECTION] * 2.0 * math.pi / p[_PERIOD]
+    ramp = p[_RAMP]
     out = np.zeros(5)
+    out[0] = p[_START_PHASE]
     if t < ramp:
         s = t / ramp
-        out[0] = p[11] + omega * ramp * (s ** 3 - 0.5 * s ** 4)
+        out[0] += omega * ramp * (s ** 3 - 0.5 * s ** 4)
         out[1] = omega * (3.0 * s ** 2 - 2.0 * s ** 3)
         out[2] = omega * (6.0 * s - 6.0 * s ** 2) / ramp
         out[3] = omega * (6.0 - 12.0 * s) / ramp ** 2
         out[4] = -12.0 * omega / ramp ** 3
     else:
-        out[0] = p[11] + omega * (0.5 * ramp + (t - ramp))
+        out[0] += omega * (t - 0.5 * ramp)
         out[1] = omega
     return out
 
@@ -116,18 +130,19 @@ def circle_output(t, x, u, p):
     phi = _phase(t, p)
     c, s = math.cos(phi[0]), math.sin(phi[0])
     p1, p2, p3, p4 = phi[1], phi[2], phi[3], phi[4]
-    r = p[3]
+    r = p[_RADIUS]
     y = np.empty(16)
     for i in range(3):
-        g = c * p[4 + i] + s * p[7 + i]     # g(phi); g' below, g'' = -g
-        dg = -s * p[4 + i] + c * p[7 + i]
-        y[i] = p[i] + r * g
+        # g(phi) = cos(phi) u + sin(phi) w; g' below, g'' = -g.
+        g = c * p[_AXES + i] + s * p[_AXES + 3 + i]
+        dg = -s * p[_AXES + i] + c * p[_AXES + 3 + i]
+        y[i] = p[_CENTRE + i] + r * g
         y[3 + i] = r * dg * p1
         y[6 + i] = r * (-g * p1 ** 2 + dg * p2)
         y[9 + i] = r * (-dg * p1 ** 3 - 3.0 * g * p1 * p2 + dg * p3)
         y[12 + i] = r * (g * p1 ** 4 - 6.0 * dg * p1 ** 2 * p2
                          - g * (3.0 * p2 ** 2 + 4.0 * p1 * p3) + dg * p4)
-    y[15] = p[14]
+    y[15] = p[_FORCE]
     return y
 
 

@@ -102,6 +102,58 @@ def test_abrupt_start_is_the_uniform_circle():
                                atol=1e-14)
 
 
+def test_ramp_end_joins_the_uniform_circle():
+    # Closed form after the ramp: phi = phi0 + s omega (t - T / 2), s the
+    # direction. Across t = T the path, its velocity and its acceleration
+    # are continuous (phi' and phi'' end at s omega and 0); the jerk jumps,
+    # as phi''' goes from -6 s omega / T^2 to 0, by 6 r s omega / T^2 times
+    # the unit tangent g'(phi).
+    params = CircleParams(start_phase=1.0, direction=-1, ramp_time=0.4,
+                          period=2.0, radius=0.2)
+    omega, ramp = -2 * np.pi / params.period, params.ramp_time
+    times = np.array([ramp, 0.7, 1.9])
+    values, _ = outputs(params, times)
+    phase = 1.0 + omega * (times - ramp / 2)
+    np.testing.assert_allclose(
+        values[:, 0] - params.centre,
+        params.radius * np.stack([0 * phase, np.cos(phase), np.sin(phase)],
+                                 axis=1), rtol=0, atol=1e-14)
+    step = 1e-9
+    (before, after), _ = outputs(params, [ramp - step, ramp + step])
+    np.testing.assert_allclose(after[:3], before[:3], rtol=0, atol=1e-7)
+    end = 1.0 + omega * ramp / 2
+    tangent = np.array([0.0, -np.sin(end), np.cos(end)])
+    np.testing.assert_allclose(after[3] - before[3],
+                               6 * params.radius * omega / ramp ** 2 * tangent,
+                               rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("plane", ["yz", "zy", "xz", "zx", "xy", "yx"])
+def test_plane_name_gives_the_cos_and_sin_axes(plane):
+    # The name's first letter is the axis of cos(phi), its second that of
+    # sin(phi): a quarter turn from phase 0 moves the point from the first
+    # axis to the second.
+    cos_axis, sin_axis = "xyz".index(plane[0]), "xyz".index(plane[1])
+    params = CircleParams(plane=plane, ramp_time=0.0, period=4.0)
+    values, _ = outputs(params, [0.0, 1.0])
+    offsets = values[:, 0] - params.centre
+    np.testing.assert_allclose(offsets[0], params.radius * np.eye(3)[cos_axis],
+                               rtol=0, atol=1e-15)
+    np.testing.assert_allclose(offsets[1], params.radius * np.eye(3)[sin_axis],
+                               rtol=0, atol=1e-15)
+
+
+def test_circle_points_go_round_the_whole_circle():
+    params = CircleParams(start_phase=0.3)
+    points = circle_points(params, count=9)
+    offsets = points - params.centre
+    np.testing.assert_allclose(np.linalg.norm(offsets, axis=1), params.radius,
+                               rtol=1e-14)
+    angle = np.unwrap(np.arctan2(offsets[:, 2], offsets[:, 1]))
+    np.testing.assert_allclose(angle, 0.3 + np.arange(9) * np.pi / 4,
+                               rtol=0, atol=1e-14)
+
+
 @pytest.mark.parametrize("overrides", [
     dict(), dict(start_phase=2.0, plane="xy"), dict(plane="zx", radius=0.3)])
 def test_point_at_zero_is_the_first_circle_point(overrides):
