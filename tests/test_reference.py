@@ -128,6 +128,19 @@ def test_ramp_end_joins_the_uniform_circle():
                                rtol=0, atol=1e-6)
 
 
+@pytest.mark.parametrize("ramp_time", [0.0, 0.5])
+def test_before_the_start_the_reference_rests_at_its_first_point(ramp_time):
+    # The task starts at rest: before t = 0 the path waits at its start,
+    # also for the abrupt start (ramp_time = 0), whose phase rate jumps to
+    # omega at t = 0.
+    params = CircleParams(ramp_time=ramp_time, start_phase=0.5)
+    values, force = outputs(params, [-1.0, -1e-3])
+    np.testing.assert_allclose(values[:, 0], [circle_points(params)[0]] * 2,
+                               rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(values[:, 1:], 0.0)
+    np.testing.assert_array_equal(force, params.force)
+
+
 @pytest.mark.parametrize("plane", ["yz", "zy", "xz", "zx", "xy", "yx"])
 def test_plane_name_gives_the_cos_and_sin_axes(plane):
     # The name's first letter is the axis of cos(phi), its second that of
