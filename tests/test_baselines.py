@@ -49,13 +49,18 @@ def test_sliding_mode_law(rng):
 def test_pd_law(rng):
     w, zeta = np.array([100.0, 150.0, 200.0]), np.array([0.3, 0.5, 1.0])
     block = motor_pd(bandwidth=w, damping_ratio=zeta)
+    kp = B * w ** 2
+    kd = 2 * zeta * np.sqrt((kp + K) * B)
+    # The gains that MotorPDParams reports are the ones the law uses.
+    np.testing.assert_allclose(block.block_params.stiffness_gain, kp,
+                               rtol=1e-14)
+    np.testing.assert_allclose(block.block_params.damping_gain, kd,
+                               rtol=1e-14)
     for _ in range(5):
         v, u = controller_inputs(rng)
         q_d = rng.normal(size=3)
         e, de = v["theta"] - v["theta_d"], v["dtheta"] - v["dtheta_d"]
         y = block.output(0.0, [], np.concatenate([u, q_d]))
-        kp = B * w ** 2
-        kd = 2 * zeta * np.sqrt((kp + K) * B)
         expected = (B * v["ddtheta_d"] + K * (v["theta_d"] - q_d)
                     - kp * e - kd * de)
         assert np.allclose(y[:3], expected, rtol=1e-12, atol=1e-9)
@@ -95,6 +100,41 @@ def test_pd_closed_loop_poles_are_the_designed_ones():
         [np.roots([1.0, 2 * z * wm, wm ** 2])
          for wm, z in zip(natural, zeta)]))
     assert np.allclose(poles, expected, rtol=1e-6)
+
+
+def test_default_pd_is_the_documented_one():
+    # The guide's pd: w = 150 rad/s, zeta = 0.5. On motors held by springs
+    # to fixed links, python-control's damp() of the loop gives zeta = 0.5
+    # at sqrt(w^2 + K / B) (575 to 1000 rad/s), and a step of theta_d
+    # overshoots by exp(-pi zeta / sqrt(1 - zeta^2)) = 16.3 % to a final
+    # value of 1 (the spring feed-forward K (theta_d - q_d) balances the
+    # spring at any theta_d).
+    loop = ct.interconnect(
+        [motor_pd(), motor_on_fixed_link(B, K)],
+        inplist=signals("theta_d") + signals("dtheta_d")
+        + signals("ddtheta_d") + signals("q_hat") + signals("sgn")
+        + signals("q_d"),
+        outlist=signals("theta"), ignore_outputs=signals("S"))
+    linear = ct.linearize(loop, np.zeros(6), np.zeros(18))
+    natural, damping, _ = ct.damp(linear, doprint=False)
+    np.testing.assert_allclose(damping, 0.5, rtol=1e-9)
+    np.testing.assert_allclose(np.unique(natural.round(6)),
+                               np.sort(np.sqrt(150.0 ** 2 + K / B)),
+                               rtol=1e-9)
+    overshoot = 100 * np.exp(-np.pi * 0.5 / np.sqrt(1 - 0.5 ** 2))
+    for joint in range(3):
+        channel = linear[joint, joint]          # theta_d[j] -> theta[j]
+        np.testing.assert_allclose(ct.dcgain(channel), 1.0, rtol=1e-12)
+        assert ct.step_info(channel)["Overshoot"] == pytest.approx(
+            overshoot, abs=0.1)
+
+
+def test_default_sliding_mode_gains_are_the_documented_ones():
+    # The guide's smc: k = 10 N m and the super-twisting surface's beta =
+    # 60 1/s (design.md section 12).
+    params = SlidingModeParams()
+    np.testing.assert_array_equal(params.gain, 10.0)
+    np.testing.assert_array_equal(params.beta, 60.0)
 
 
 def test_sliding_mode_reaches_the_layer_at_the_rate_k_over_b():
