@@ -100,7 +100,6 @@ theta_d``:
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import ClassVar
 
 import numpy as np
@@ -288,13 +287,24 @@ class MotorPDParams(BlockParams):
     @property
     def stiffness_gain(self):
         """Kp = B w^2 per joint, N m/rad."""
-        return self.motor_inertia * self.bandwidth ** 2
+        return _pd_gains(self.motor_inertia, self.joint_stiffness,
+                         self.bandwidth, self.damping_ratio)[0]
 
     @property
     def damping_gain(self):
         """Kd = 2 zeta sqrt((Kp + K) B) per joint, N m s/rad."""
-        return 2.0 * self.damping_ratio * np.sqrt(
-            (self.stiffness_gain + self.joint_stiffness) * self.motor_inertia)
+        return _pd_gains(self.motor_inertia, self.joint_stiffness,
+                         self.bandwidth, self.damping_ratio)[1]
+
+
+@njit(cache=True)
+def _pd_gains(motor_inertia, joint_stiffness, bandwidth, damping_ratio):
+    """``Kp = B w^2`` and ``Kd = 2 zeta sqrt((Kp + K) B)``, per joint or
+    of all three (the kernel's and :class:`MotorPDParams`' one
+    definition)."""
+    stiffness_gain = motor_inertia * bandwidth * bandwidth
+    return stiffness_gain, 2.0 * damping_ratio * np.sqrt(
+        (stiffness_gain + joint_stiffness) * motor_inertia)
 
 
 _L = MotorPDParams.layout
@@ -324,9 +334,8 @@ def motor_pd_output(t, x, u, p):
         theta_d = u[_THETA_D + i]
         error = u[_THETA + i] - theta_d
         error_rate = u[_DTHETA + i] - u[_DTHETA_D + i]
-        stiffness_gain = inertia * bandwidth * bandwidth
-        damping_gain = 2.0 * p[_PD_ZETA + i] * math.sqrt(
-            (stiffness_gain + stiffness) * inertia)
+        stiffness_gain, damping_gain = _pd_gains(inertia, stiffness,
+                                                 bandwidth, p[_PD_ZETA + i])
         # beta = 0 and the desired angles: the equivalent control's
         # feed-forward at the desired state, B theta_d'' + K (theta_d - q_d).
         feedforward = equivalent_control(inertia, stiffness, 0.0, error_rate,
