@@ -93,8 +93,8 @@ theta_d``:
   the torque is ``-w = K (theta - q) = G(q) + J(q)^T f``: the links settle
   ``K^-1 (G(q) + J(q)^T f)`` short of q_d (K the plant's stiffness,
   ``q = q_d - K^-1 (G + J^T f)``) and w holds the whole load. In the ideal
-  run that offset averaged 0.036 / 0.059 / 0.367 mrad from 3 s on, within
-  3 urad of the formula evaluated on the run's q and f.
+  run that offset averaged 0.032 / 0.055 / 0.364 mrad from 3 s on, within
+  0.6 urad of the formula evaluated on the run's q and f.
 """
 
 from __future__ import annotations
@@ -264,9 +264,10 @@ class MotorPDParams(BlockParams):
     damping_ratio : float or array_like of 3
         zeta of the motor against the spring and the PD's stiffness, whose
         frequency ``sqrt((Kp + K) / B)`` (575 to 1000 rad/s with the
-        defaults) lies near the joints' modes (520 to 900 rad/s in the
-        paper's task): the PD's damping is all that damps them. 0.5 by
-        default.
+        defaults) lies near the joints' modes (the links against motors
+        held still: 510 to 920 rad/s along the paper's circle, 450 to 760
+        with its payload): the PD's damping is all that damps them. 0.5
+        by default.
     motor_inertia, joint_stiffness : float or array_like of 3
         The controller's model of B (kg m^2) and K (N m/rad).
     """
