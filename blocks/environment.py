@@ -18,7 +18,7 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .params import BlockParams, Layout, as_vector, signals
+from .params import BlockParams, Layout, as_trailing, as_vector, signals
 
 __all__ = ["WallParams", "wall", "wall_output"]
 
@@ -67,7 +67,7 @@ class WallParams(BlockParams):
 
     def penetration(self, p):
         """Penetration ``n . (p - p_e)`` of points `p` (..., 3), m."""
-        return (np.asarray(p, dtype=float) - self.rest_position) @ self.normal
+        return (as_trailing("p", p, 3) - self.rest_position) @ self.normal
 
 
 _NORMAL, _REST, _STIFFNESS, _DAMPING = (

@@ -95,6 +95,13 @@ def test_penetration_helper():
     params = WallParams(normal=(0.0, 0.0, -2.0), rest_position=(0, 0, 1.0))
     np.testing.assert_allclose(params.penetration([[0, 0, 0.9], [5, 5, 1.2]]),
                                [0.1, -0.2])
+    # Any leading batch axes: depth 1 - z for this wall.
+    points = np.random.default_rng(1).normal(size=(2, 4, 3))
+    np.testing.assert_allclose(params.penetration(points),
+                               1.0 - points[..., 2], rtol=1e-15, atol=1e-15)
+    with pytest.raises(ValueError, match=r"p: must have shape \(\.\.\., 3\), "
+                       r"got shape \(4, 2\)"):
+        params.penetration(np.zeros((4, 2)))
 
 
 @pytest.mark.parametrize("field, value, substrings", [
