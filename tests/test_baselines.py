@@ -137,20 +137,40 @@ def test_default_sliding_mode_gains_are_the_documented_ones():
     np.testing.assert_array_equal(params.beta, 60.0)
 
 
-def test_sliding_mode_reaches_the_layer_at_the_rate_k_over_b():
-    # With the model exact, b S' = -k sgn(S): S falls linearly at k / b
-    # until the boundary layer (the sign block in "sat" mode).
-    beta, gain, phi = 60.0, np.array([10.0, 20.0, 5.0]), 1e-3
-    smc = sliding_mode(beta=beta, gain=gain)
-    sign = switching(stc_sign="sat", stc_phi=phi)
-    # The reference and the link are at rest at 0 (q_hat = 0).
+def sliding_mode_on_fixed_link(beta, gain, phi):
+    """SMC with the boundary-layer sign on motors held by springs to fixed
+    links; the reference and the links at rest at 0 (q_hat = 0). States:
+    the switching block's S' filter, then theta and dtheta."""
     names = (signals("theta_d") + signals("dtheta_d") + signals("ddtheta_d")
              + signals("q_hat"))
     at_rest = ct.nlsys(None, lambda t, x, u, params: np.zeros(12),
                        inputs=0, outputs=names, name="at_rest")
-    loop = ct.interconnect(
-        [at_rest, smc, sign, motor_on_fixed_link(B, K)], inplist=[],
-        outlist=signals("S"), ignore_outputs=signals("dS"))
+    return ct.interconnect(
+        [at_rest, sliding_mode(beta=beta, gain=gain),
+         switching(stc_sign="sat", stc_phi=phi), motor_on_fixed_link(B, K)],
+        inplist=[], outlist=signals("S"), ignore_outputs=signals("dS"))
+
+
+def test_sliding_mode_in_the_layer_has_the_textbook_poles():
+    # Inside the layer sgn = S / phi and the loop is linear: b S' = -k S /
+    # phi pulls S in at k / (b phi), and on the surface e' = -beta e. The
+    # switching block's S' filter (1000 rad/s, design.md section 10) adds
+    # its own pole and feeds nothing back in this mode.
+    beta, gain, phi = np.array([40.0, 60.0, 80.0]), np.array([10.0, 20.0,
+                                                              5.0]), 1e-3
+    loop = sliding_mode_on_fixed_link(beta, gain, phi)
+    poles = ct.poles(ct.linearize(loop, np.zeros(loop.nstates), []))
+    expected = np.concatenate([-beta, -gain / (B * phi), [-1000.0] * 3])
+    np.testing.assert_allclose(np.sort(poles.real), np.sort(expected),
+                               rtol=1e-9)
+    np.testing.assert_allclose(poles.imag, 0.0, atol=1e-9)
+
+
+def test_sliding_mode_reaches_the_layer_at_the_rate_k_over_b():
+    # With the model exact, b S' = -k sgn(S): S falls linearly at k / b
+    # until the boundary layer (the sign block in "sat" mode).
+    beta, gain, phi = 60.0, np.array([10.0, 20.0, 5.0]), 1e-3
+    loop = sliding_mode_on_fixed_link(beta, gain, phi)
     theta0 = np.array([1e-3, -2e-3, 1.5e-3])
     S0 = beta * theta0
     reach = B * (np.abs(S0) - phi) / gain
