@@ -4,17 +4,18 @@ design.md section 4::
 
     p_d(t) = c + r (cos phi(t) u + sin phi(t) w),     F_d constant
 
-with (u, w) the plane's axes. The phase rate ramps in over ``ramp_time``
-T with a smoothstep, ``phi' = s omega (3 tau^2 - 2 tau^3)``, ``tau = t /
-T``, with s = ``direction`` and omega = 2 pi / ``period``; the phase is its
-exact integral, ``phi = phi0 + s omega T (tau^3 - tau^4 / 2)``, and ``phi0
-+ s omega (t - T / 2)`` after the ramp; before t = 0 the path rests at
-its first point. p_d and its four time derivatives are exact (Faa di
-Bruno's formula on phi's derivatives) on either side of t = T. Across it
-p_d, its velocity and its acceleration are continuous, but phi''' drops
-from -6 s omega / T^2 to 0: the jerk steps by ``6 r s omega / T^2`` along
-the tangent (3.8 m/s^3 in the paper's task), and the snap output, which
-holds no impulse, is not the jerk's derivative at that instant.
+with (u, w) the plane's axes and phi0 = ``start_phase``. The phase rate
+ramps in over ``ramp_time`` T with a smoothstep, ``phi' = s omega (3
+tau^2 - 2 tau^3)``, ``tau = t / T``, with s = ``direction`` and omega = 2
+pi / ``period``. The phase is its exact integral: ``phi = phi0 + s omega
+T (tau^3 - tau^4 / 2)`` during the ramp, ``phi = phi0 + s omega (t - T /
+2)`` after it, and phi0 at rest before t = 0. p_d and its four time
+derivatives are exact (Faa di Bruno's formula on phi's derivatives) on
+either side of t = T. Across it p_d, its velocity and its acceleration
+are continuous, but phi''' drops from -6 s omega / T^2 to 0: the jerk
+steps by ``6 r s omega / T^2`` along the tangent (3.8 m/s^3 in the
+paper's task), and the snap output, which holds no impulse, is not the
+jerk's derivative at that instant.
 """
 
 from __future__ import annotations
