@@ -154,10 +154,15 @@ def _hurwitz_poles(key, value):
                          f"negative real part, got {value!r}")
     scale = float(np.max(np.abs(poles)))
     complex_poles = poles[np.abs(poles.imag) > 1e-12 * scale]
-    for pole in complex_poles:
-        if np.min(np.abs(complex_poles - np.conj(pole))) > 1e-9 * scale:
-            raise ValueError(f"{key}: complex poles must come in conjugate "
-                             f"pairs, got {value!r}")
+    # Of three poles, none or two are complex, and the two are conjugates:
+    # checking each against its conjugate's presence alone lets (a, a,
+    # conj a) through, whose polynomial has complex coefficients.
+    if complex_poles.size not in (0, 2) or (
+            complex_poles.size == 2 and abs(complex_poles[0]
+                                            - np.conj(complex_poles[1]))
+            > 1e-9 * scale):
+        raise ValueError(f"{key}: complex poles must come in one conjugate "
+                         f"pair, got {value!r}")
     stored = poles.real.copy() if complex_poles.size == 0 else poles.copy()
     stored.setflags(write=False)
     return stored

@@ -126,6 +126,7 @@ def test_params_follow_the_flat_dict():
     (dict(poles=(-1.0, 2j, -2j)), "obs_poles"),
     (dict(poles=(-1.0, 1 + 2j, 1 - 2j)), "obs_poles"),
     (dict(poles=(-1.0, -1 + 2j, -2.0)), "obs_poles"),
+    (dict(poles=(-1 + 2j, -1 + 2j, -1 - 2j)), "obs_poles"),
     (dict(poles=(-1.0, -2.0)), "obs_poles"),
     (dict(poles=(-1.0, float("nan"), -2.0)), "obs_poles"),
     (dict(poles="fast"), "obs_poles"),
