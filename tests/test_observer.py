@@ -214,9 +214,14 @@ def test_saturations_feed_the_clipped_estimates_to_the_model():
         clipped_speed = dq_hat * min(1.0, 5.0 / speed)
         expected = _psi(theta - clipped_deflection, clipped_speed, theta,
                         FORCE)
+        dz = observer_update(0.0, x, u, observer_vector)
+        np.testing.assert_allclose(dz[6:9], expected, rtol=1e-9)
+        # Only Psi sees the clipped estimates: A zhat, the chain
+        # z1' = z2 - y1 + K^-1 tau and z2' = z3, keeps the raw ones.
         np.testing.assert_allclose(
-            observer_update(0.0, x, u, observer_vector)[6:9], expected,
-            rtol=1e-9)
+            dz[0:3], -deflection + HOLD_TORQUE / PLANT.joint_stiffness,
+            rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(dz[3:6], dq_hat, rtol=1e-12)
         raw = observer_update(0.0, x, u, ObserverParams(
             saturate=False).pack())[6:9]
         np.testing.assert_allclose(
