@@ -20,9 +20,19 @@ Because ``y2 - B^-1 K zhat1 = B^-1 K (z1 - zhat1)``, the correction is
 ``Gamma K_G (z1 - zhat1)``: the linear part of the error dynamics is
 ``A - Gamma K_G C``, whose characteristic polynomial per joint is
 ``s^3 + G k1 s^2 + G^2 k2 s + G^3 k3``, the K_G polynomial with its roots
-scaled by G. ``zbar`` saturates the estimates inside Psi (eq. 14) with the
-known bounds ``|q'| < M_s`` and ``|theta - q| < N_s``, which limits how far
-the peaking of the estimates during the transient reaches into the model.
+scaled by G. The error dynamics also carry Psi's Jacobian, and with
+stiff joints that is not small: at rest it is about ``-M^-1 K``, and in
+each eigenvector of ``M^-1 K`` (eigenvalue w^2) the polynomial becomes
+``s^3 + G k1 s^2 + (G^2 k2 + w^2) s + G^3 k3 + G k1 w^2``. The springs
+count beside the gains unless ``G^2 >> k1 w^2 / k3``. For the PUMA 560
+at rest at the circle's first point (w = 530, 620, 890 rad/s) and the
+default K_G, ``k1 w^2 / k3`` is 340 to 960, so at the default G = 20
+(G^2 = 400) the error poles are not a triple pole at -1000 rad/s but
+-1945, -1777, -1711, -644 +- 812j, -612 +- 914j and -528 +- 1212j
+rad/s: the slowest error decays at about 530 1/s. ``zbar`` saturates
+the estimates inside Psi (eq. 14) with the known bounds ``|q'| < M_s``
+and ``|theta - q| < N_s``, which limits how far the peaking of the
+estimates during the transient reaches into the model.
 
 The observer has its own nominal model (robot, K, B, gravity), separate
 from the plant's, so that model mismatch and the unmodelled payload can be
@@ -54,8 +64,10 @@ class ObserverParams(BlockParams):
     Parameters
     ----------
     gain : float
-        High gain G, >= 1. The observer's poles are G times `poles`; a
-        large G makes the diagram stiff.
+        High gain G, >= 1. The error poles tend to G times `poles` as G
+        grows; at moderate G the joint springs move them (see the module
+        notes: at the default G = 20 the slowest decays at about 530 1/s,
+        not 1000). A large G makes the diagram stiff.
     poles : float or array_like of 3
         Roots of ``s^3 + k1 s^2 + k2 s + k3``, which fix K_G = [k1 I; k2 I;
         k3 I]: three negative reals, or one negative real and a

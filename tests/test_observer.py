@@ -2,7 +2,9 @@
 
 References: the plant kernel (the observer must reproduce the true state
 derivative when it starts at the true state), python-control's numerical
-linearisation (the error dynamics' poles are G times the K_G poles), and
+linearisation (the poles of the error dynamics' linear part are G times
+the K_G poles; the whole error dynamics add the joint springs through
+Psi, whose effect has a closed form at rest), and
 simulations of the open-loop plant feeding the observer.
 """
 
@@ -285,6 +287,42 @@ def test_default_error_polynomial_is_the_scaled_triple_pole():
     for block in _joint_blocks(*_linear_error_matrix(20.0, -50.0)):
         np.testing.assert_allclose(np.poly(block), expected, rtol=1e-6)
 
+
+def test_error_poles_at_rest_include_the_joint_springs():
+    """The whole linear error dynamics, Psi's Jacobian included.
+
+    At rest (dq = 0) in static contact, Psi's Jacobian in z2 is the
+    plant's own link stiffness block S = d q'' / d q (about -M^-1 K) and
+    in z3 zero. Every other block of the error matrix is a multiple of
+    I, so in the eigenvectors of -S (eigenvalues w^2) it splits into one
+    3x3 block per mode, with characteristic polynomial
+    ``s^3 + G k1 s^2 + (G^2 k2 + w^2) s + G^3 k3 + G k1 w^2``. Reference:
+    python-control's linearisations of the plant and of the observer.
+    """
+    gain, coefficients = 20.0, ObserverParams().coefficients
+    plant = flexible_joint_plant(PLANT)
+    plant_jacobian = ct.linearize(
+        plant, plant_state0(), np.concatenate([HOLD_TORQUE, FORCE]),
+        eps=1e-7).A
+    assert np.max(np.abs(plant_jacobian[3:6, 3:6])) < 1e-6
+    stiffness = -plant_jacobian[3:6, 0:3]
+    k1, k2, k3 = coefficients
+    expected = np.concatenate([np.roots(
+        [1.0, gain * k1, gain ** 2 * k2 + w2, gain ** 3 * k3
+         + gain * k1 * w2]) for w2 in np.linalg.eigvals(stiffness).real])
+    observer = high_gain_observer(gain=gain)
+    error_matrix = ct.linearize(
+        observer, observer_initial_state(THETA0, np.zeros(3), Q0),
+        np.concatenate([THETA0, np.zeros(3), HOLD_TORQUE, FORCE]),
+        eps=1e-7).A
+    found = np.linalg.eigvals(error_matrix)
+    nearest = [np.min(np.abs(found - pole)) for pole in expected]
+    np.testing.assert_allclose(nearest, 0.0, atol=1e-4 * np.max(np.abs(
+        expected)))
+    # The springs (w = 530 to 890 rad/s) are not small beside the gains
+    # at G = 20: the slowest error mode decays at about 530 1/s, not at
+    # the -1000 rad/s of the K_G roots scaled by G.
+    assert -0.6 * gain * 50.0 < found.real.max() < -0.5 * gain * 50.0
 
 # ------------------------------------------------------------ simulation
 
