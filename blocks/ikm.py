@@ -221,8 +221,12 @@ def check_path(params, path, penetration_range=(-0.05, 0.05)):
     if path.ndim != 2 or path.shape[1] != 3 or path.shape[0] == 0:
         raise ValueError(f"path: must have shape (N, 3), got shape "
                          f"{path.shape}")
-    if not np.all(np.isfinite(path)):
-        raise ValueError("path: must be finite")
+    finite = np.all(np.isfinite(path), axis=1)
+    if not np.all(finite):
+        i = int(np.argmin(finite))
+        raise ValueError(f"path: must be finite, got "
+                         f"{np.array2string(path[i], precision=4)} at path "
+                         f"point {i}")
     if np.shape(penetration_range) != (2,):
         raise ValueError(f"penetration_range: must be (low, high) in m, "
                          f"got {penetration_range!r}")

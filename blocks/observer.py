@@ -278,8 +278,17 @@ def observer_initial_state(theta, dtheta, q_guess=None, dq_guess=None,
     -------
     ndarray, shape (9,)
         ``zhat1 = K^-1 B dtheta``, ``q_hat``, ``dq_hat``.
+
+    Raises
+    ------
+    ValueError
+        If a vector is not 3 finite numbers or `params` is not an
+        ObserverParams; the message names the argument.
     """
-    params = params or ObserverParams()
+    params = ObserverParams() if params is None else params
+    if not isinstance(params, ObserverParams):
+        raise ValueError(f"params: must be an ObserverParams, got "
+                         f"{params!r}")
     theta = as_vector("theta", theta, 3)
     dtheta = as_vector("dtheta", dtheta, 3)
     q_hat = theta if q_guess is None else as_vector("q_guess", q_guess, 3)

@@ -165,6 +165,8 @@ def test_path_check_covers_the_penetration_range():
     ({"right": "yes"}, "ikm_right"),
     ({"elbow_up": None}, "ikm_elbow_up"),
     ({"path": [0.5, 0.0, 0.6]}, "path"),
+    ({"path": [[0.5, 0.0, 0.6], [0.5, np.nan, 0.6]]},
+     r"path: must be finite, got \[0\.5 +nan 0\.6\] at path point 1"),
     ({"path": circle_points(), "penetration_range": (0.05, -0.05)},
      "penetration_range"),
     ({"path": circle_points(), "penetration_range": 0.05},

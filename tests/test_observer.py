@@ -149,6 +149,20 @@ def test_bad_parameters_are_rejected(overrides, key):
         high_gain_observer(**overrides)
 
 
+@pytest.mark.parametrize("arguments, key", [
+    (dict(theta=[0.0, 0.0], dtheta=np.zeros(3)), "theta"),
+    (dict(theta=np.zeros(3), dtheta=[0.0, np.nan, 0.0]), "dtheta"),
+    (dict(theta=np.zeros(3), dtheta=np.zeros(3), q_guess="q"), "q_guess"),
+    (dict(theta=np.zeros(3), dtheta=np.zeros(3), dq_guess=np.zeros(4)),
+     "dq_guess"),
+    (dict(theta=np.zeros(3), dtheta=np.zeros(3), params={"obs_gain": 20}),
+     "params"),
+])
+def test_bad_initial_state_arguments_are_rejected(arguments, key):
+    with pytest.raises(ValueError, match=key):
+        observer_initial_state(**arguments)
+
+
 # --------------------------------------------------------------- kernels
 
 def test_factory_signals():
