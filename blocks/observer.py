@@ -36,7 +36,13 @@ estimates during the transient reaches into the model.
 
 The observer has its own nominal model (robot, K, B, gravity), separate
 from the plant's, so that model mismatch and the unmodelled payload can be
-studied; it never includes a payload.
+studied; it never includes a payload. A model error delta = Psi_true -
+Psi_nominal biases the estimates: at rest the linear error dynamics
+settle at ``e1 = (G^3 k3 I - G k1 S)^-1 delta``, ``q - q_hat = G k1 e1``
+and ``q' - q_hat' = G^2 k2 e1`` (S = d Psi / d q, about ``-M^-1 K``). For
+the task's 2 kg payload at the circle's first point that is (0.03, 0.65,
+1.16) 1e-5 rad and (0.03, 0.65, 1.16) 1e-2 rad/s: the speed estimate's
+bias is G k2 / k1 = 1000 1/s times the angle's.
 """
 
 from __future__ import annotations

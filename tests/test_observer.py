@@ -19,7 +19,7 @@ from flexforce.blocks.observer import (ObserverParams, high_gain_observer,
 from flexforce.blocks.params import signals
 from flexforce.blocks.plant import (PlantParams, flexible_joint_plant,
                                     plant_update, static_motor_angles)
-from flexforce.blocks.robot import (PUMA560, forward_dynamics,
+from flexforce.blocks.robot import (PUMA560, forward_dynamics, gravity,
                                     inverse_kinematics, wrist_jacobian)
 
 PLANT = PlantParams(payload_mass=0.0)
@@ -364,6 +364,52 @@ def test_estimate_converges_in_the_diagram():
     assert np.max(np.abs(speed_error[:, t > HORIZON / 2])) < 1e-3
     # The plant really moved, so the observer tracked a moving state.
     assert np.max(np.abs(response.outputs[0:3] - Q0[:, None])) > 1e-3
+
+
+def test_unmodelled_payload_biases_the_estimates_as_the_linear_steady_state():
+    """A 2 kg payload the observer's model lacks, the links held at rest.
+
+    The model error is delta = Psi_true - Psi_nominal = -Psi_nominal at
+    the true state; the linear error dynamics then settle at ``e1 =
+    (G^3 k3 I - G k1 S)^-1 delta``, ``q - q_hat = G k1 e1``, ``dq -
+    dq_hat = G^2 k2 e1``, with S = d Psi_nominal / d q from
+    python-control's linearisation of the payload-free plant.
+    """
+    payload_plant = PlantParams(payload_mass=2.0, payload_time=0.0)
+    hold = (gravity(Q0, payload=2.0) + wrist_jacobian(Q0).T @ FORCE)
+    theta = Q0 + hold / payload_plant.joint_stiffness
+    plant_state = np.concatenate([Q0, np.zeros(3), theta, np.zeros(3)])
+    plant_input = np.concatenate([hold, FORCE])
+    plant_vector = payload_plant.pack()
+    np.testing.assert_allclose(plant_update(
+        0.0, plant_state, plant_input, plant_vector), 0.0, atol=1e-9)
+    params = ObserverParams()
+    observer_vector = params.pack()
+    measured = np.concatenate([theta, np.zeros(3), hold, FORCE])
+
+    def rhs(t, x):
+        return np.concatenate([
+            plant_update(t, x[:12], plant_input, plant_vector),
+            observer_update(t, x[12:], measured, observer_vector)])
+
+    x0 = np.concatenate([plant_state, observer_initial_state(
+        theta, np.zeros(3), Q0, params=params)])
+    # The slowest error mode decays at about 530 1/s: e^-26 in 0.05 s.
+    solution = solve_ivp(rhs, (0.0, 0.05), x0, method="LSODA", rtol=1e-10,
+                         atol=1e-13)
+    assert solution.success, solution.message
+    end = solution.y[:, -1]
+    np.testing.assert_allclose(end[0:6], plant_state[0:6], atol=1e-12)
+
+    delta = -_psi(Q0, np.zeros(3), theta, FORCE)
+    stiffness = ct.linearize(flexible_joint_plant(PLANT), plant_state,
+                             plant_input, eps=1e-7).A[3:6, 0:3]
+    gain = params.gain
+    k1, k2, k3 = params.coefficients
+    e1 = np.linalg.solve(gain ** 3 * k3 * np.eye(3)
+                         - gain * k1 * stiffness, delta)
+    np.testing.assert_allclose(Q0 - end[15:18], gain * k1 * e1, rtol=1e-3)
+    np.testing.assert_allclose(-end[18:21], gain ** 2 * k2 * e1, rtol=1e-3)
 
 
 def test_saturations_reduce_the_peaking():
