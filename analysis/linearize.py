@@ -323,7 +323,8 @@ def operating_point(scenario, phase=None, position=None, time=0.0,
     except ValueError as error:
         raise ValueError(f"the contact point {contact.tolist()} m is "
                          f"unreachable: {error}") from None
-    theta = static_motor_angles(q, force=desired * normal, params=plant)
+    theta = static_motor_angles(q, force=desired * normal, params=plant,
+                                time=time)
 
     nonlinear = contact_diagram(scenario, position)
     slices = _state_slices(nonlinear)

@@ -322,7 +322,7 @@ def write_report(path, scenario, result, metrics, figures=()):
     q0 = result.signals["q"][0]
     static = np.abs(static_motor_angles(
         q0, np.asarray(scenario.wall.normal) * scenario.circle.force,
-        scenario.plant) - q0)
+        scenario.plant, time=0.0) - q0)
     lines.append(
         f"| flexibility effect, max theta - q = {PAPER_FLEX_MAX_RAD:g} rad "
         f"| max {_fmt(m['flex_max_rad'], 'rad')}; static deflection at the "

@@ -96,7 +96,7 @@ def initial_state(diagram, scenario, params=None, outputs=None):
                           blocks["reference"].pack())[0:3]
     q0 = inverse_kinematics(start, plant.robot, scenario.ikm.right,
                             scenario.ikm.elbow_up)
-    theta0 = static_motor_angles(q0, params=plant)
+    theta0 = static_motor_angles(q0, params=plant, time=0.0)
     x0 = np.zeros(diagram.nstates)
     slices = _state_slices(diagram)
     if "plant" in slices:

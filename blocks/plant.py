@@ -203,7 +203,7 @@ def plant_energy(t, x, params=None):
     return kinetic + spring + potential
 
 
-def static_motor_angles(q, force=(0.0, 0.0, 0.0), params=None):
+def static_motor_angles(q, force=(0.0, 0.0, 0.0), params=None, time=None):
     """Motor angles that hold the links at rest at `q`.
 
     ``theta = q + K^-1 (G(q) + J(q)^T f)``: the springs carry gravity and
@@ -215,11 +215,16 @@ def static_motor_angles(q, force=(0.0, 0.0, 0.0), params=None):
     force : array_like, shape (..., 3), optional
         Force on the environment, N.
     params : PlantParams, optional
+    time : float, optional
+        Time of the rest, s: the payload's weight counts from
+        ``params.payload_time`` on. None (the default) leaves it out.
     """
     from .robot import gravity, wrist_jacobian
     params = PlantParams() if params is None else params
     q = as_trailing("q", q, 3)
-    torque = gravity(q, params.robot, 0.0, params.gravity) + np.einsum(
+    payload = (params.payload_mass if time is not None
+               and time >= params.payload_time else 0.0)
+    torque = gravity(q, params.robot, payload, params.gravity) + np.einsum(
         "...ji,...j->...i", wrist_jacobian(q, params.robot),
         as_trailing("force", force, 3))
     return q + torque / params.joint_stiffness

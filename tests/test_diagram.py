@@ -129,6 +129,18 @@ def test_initial_state_is_the_task_start(diagram):
                        * (expected - static_motor_angles(q0)))
 
 
+def test_a_payload_there_from_the_start_is_carried_at_the_start(diagram):
+    x0 = initial_state(diagram, SCENARIO, params={"plant_payload_time": 0.0})
+    labels = diagram.state_labels
+    q0 = x0[[labels.index(f"plant_q[{i}]") for i in range(3)]]
+    theta0 = x0[[labels.index(f"plant_theta[{i}]") for i in range(3)]]
+    payload = SCENARIO.plant.payload_mass
+    assert payload > 0
+    np.testing.assert_allclose(
+        theta0 - q0, gravity(q0, payload=payload)
+        / np.array(SCENARIO.plant.joint_stiffness), rtol=1e-9, atol=1e-15)
+
+
 def test_short_run_pushes_towards_the_desired_force(diagram):
     result = simulate(diagram, SCENARIO, horizon=0.03)
     force = result.signals["F"]

@@ -215,6 +215,19 @@ def test_static_motor_angles_hold_the_links_at_rest(rng, contact_force):
                                    atol=1e-8)
 
 
+@pytest.mark.parametrize("time", [0.0, 0.5, 1.0])
+def test_static_motor_angles_carry_the_payload_from_its_time(time):
+    params = PlantParams(payload_mass=2.0, payload_time=0.5)
+    q = centre_pose()
+    theta = static_motor_angles(q, params=params, time=time)
+    x = np.concatenate([q, np.zeros(3), theta, np.zeros(3)])
+    u = np.concatenate([JOINT_STIFFNESS * (theta - q), np.zeros(3)])
+    np.testing.assert_allclose(plant_update(time, x, u, params.pack()), 0.0,
+                               atol=1e-8)
+    without = static_motor_angles(q, params=params)
+    assert (np.abs(theta - without).max() > 1e-6) == (time >= 0.5)
+
+
 def test_plant_stays_at_rest_at_equilibrium():
     plant = flexible_joint_plant(payload_mass=0.0)
     q = centre_pose()
