@@ -79,6 +79,8 @@ class ObserverParams(BlockParams):
         k3 I]: three negative reals, or one negative real and a
         complex-conjugate pair with negative real part. A scalar puts all
         three roots there. Default: all at -50, so k = 150, 7500, 125000.
+        A scenario file writes a complex pole as a string:
+        ``poles = ["-40+30j", "-40-30j", -50]``.
     speed_bound : float
         M_s, rad/s, > 0: the bound on the norm of q' used by the
         saturation of eq. 14.

@@ -2,7 +2,8 @@
 
 Only what scenario files need: tables of numbers, booleans, strings and
 (nested) lists of numbers or strings, keyed by dataclass field (or by the
-field's params-key suffix, e.g. ``lambda`` for ``lam``).
+field's params-key suffix, e.g. ``lambda`` for ``lam``). A complex number
+(an observer pole) is written as a string, ``"-40+30j"``.
 """
 
 from __future__ import annotations
@@ -148,6 +149,9 @@ def _plain(value):
         return int(value)
     if isinstance(value, np.floating):
         return float(value)
+    if isinstance(value, (complex, np.complexfloating)):
+        # TOML has no complex numbers; numpy and complex() read this back.
+        return str(complex(value)).strip("()")
     return value
 
 

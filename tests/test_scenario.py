@@ -5,6 +5,7 @@ import pytest
 
 from flexforce.analysis.cli import main
 from flexforce.analysis.engine import helpers
+from flexforce.blocks.observer import ObserverParams
 from flexforce.diagrams.scenario import (ScenarioError, default_scenario,
                                          load_scenario, scenario_from_dict)
 from flexforce.diagrams.toml_io import tomllib
@@ -15,6 +16,22 @@ def test_default_round_trips_through_toml(tmp_path):
     path = tmp_path / "paper.toml"
     path.write_text(text)
     assert load_scenario(path).to_toml() == text
+
+
+def test_complex_observer_poles_round_trip_through_toml(tmp_path):
+    base = default_scenario()
+    poles = (-40.0 + 30.0j, -40.0 - 30.0j, -50.0)
+    scenario = base.replace(observer=ObserverParams.replaced(
+        base.observer, poles=poles))
+    path = tmp_path / "complex.toml"
+    path.write_text(scenario.to_toml())
+    assert 'poles = ["-40+30j", "-40-30j", "-50+0j"]' in path.read_text()
+    read = load_scenario(path)
+    np.testing.assert_array_equal(read.observer.poles, poles)
+    # The observer's polynomial, from the poles as read back:
+    # (s + 50)(s^2 + 80 s + 2500).
+    np.testing.assert_allclose(read.observer.coefficients,
+                               [130.0, 6500.0, 125000.0], rtol=1e-15)
 
 
 def test_values_from_a_file_reach_the_blocks(tmp_path):
