@@ -110,8 +110,10 @@ class RealismSettings:
         = k / rate`` and held (zero-order hold); their S' filter then
         takes forward-Euler steps ``xi <- xi + (w_c / rate) (S - xi)``: a
         backward difference when ``w_c / rate = 1``, unstable from ``w_c /
-        rate = 2`` on (refused when the diagram is built). The observer stays continuous: a forward-Euler step of 1 ms
-        would not hold its poles near -1000 rad/s. Needs the compiled
+        rate = 2`` on (refused when the diagram is built). The observer
+        stays continuous: a forward-Euler step of 1 ms would not hold its
+        error poles (at the default G out to -1945 rad/s, and -528 +-
+        1212j, outside Euler's disc). Needs the compiled
         engine, with ``solver.dt`` dividing ``1 / rate``.
     encoder_counts : float
         Counts per motor revolution of the motor encoders, >= 0 (e.g.
