@@ -459,6 +459,32 @@ def test_switching_modes_through_params():
     np.testing.assert_allclose(block.dynamics(0.0, xi, S), dS, rtol=1e-12)
 
 
+def test_each_joint_switches_with_its_own_widths():
+    """One value per joint for every width and bandwidth, and the sat width
+    apart from the fuzzy one: each joint must read its own entries."""
+    stc_phi = np.array([1e-3, 2e-3, 4e-3])
+    phi_s = np.array([3e-3, 1.5e-3, 5e-3])
+    phi_ds = np.array([0.05, 0.12, 0.3])
+    bandwidth = np.array([800.0, 1000.0, 1500.0])
+    block = switching(stc_phi=stc_phi, fuzzy_phi_s=phi_s,
+                      fuzzy_phi_ds=phi_ds,
+                      fuzzy_derivative_bandwidth=bandwidth)
+    S = np.array([1.2e-3, -0.9e-3, 2.5e-3])       # inside each fuzzy layer
+    xi = S - np.array([2e-5, 6e-5, -1e-4])
+    dS = bandwidth * (S - xi)
+    y = block.output(0.0, xi, S)
+    np.testing.assert_allclose(y[3:], dS, rtol=1e-12)
+    for i in range(3):
+        # design.md section 10, by hand: S_n = S / phi_S inside the layer.
+        expected = fuzzy_surface(S[i] / phi_s[i],
+                                 np.clip(dS[i] / phi_ds[i], -1.0, 1.0))
+        assert y[i] == pytest.approx(float(expected), abs=1e-15)
+    y = block.output(0.0, xi, S, params={"stc_sign": "sat"})
+    np.testing.assert_allclose(y[:3], np.clip(S / stc_phi, -1.0, 1.0),
+                               rtol=1e-15)
+    np.testing.assert_allclose(block.dynamics(0.0, xi, S), dS, rtol=1e-12)
+
+
 def simulate_filter(time, S, bandwidth):
     block = switching(fuzzy_derivative_bandwidth=bandwidth)
     response = ct.input_output_response(
