@@ -149,7 +149,11 @@ class FuzzyRules:
     surface_universe, derivative_universe : (float, float, int)
         Sampling of the input universes, default ``(-1, 1, 301)``: its step
         1/150 puts every default breakpoint k/3 on a sample, so the
-        interpolated sets are exact triangles.
+        interpolated sets are exact triangles. :func:`fuzzy_sign` and the
+        switching block feed the surface S_n inside (-1, 1) and S'_n
+        clipped to [-1, 1] (design.md section 10), whatever the universes:
+        the parts of a universe beyond +/-1 are reached only through
+        :func:`fuzzy_surface`.
     output_universe : (float, float, int)
         Sampling of the output universe, default ``(-1.5, 1.5, 121)``. Its
         step 0.025 holds every breakpoint of the default sets and the

@@ -233,6 +233,24 @@ def test_fuzzy_sign_normalises_and_clips():
     np.testing.assert_array_equal(per_joint[1], expected[1])
 
 
+def test_rate_is_clipped_at_one_when_the_derivative_universe_is_wider():
+    """design.md: S'_n = clip(S' / phi_dS, -1, 1), not clipped at the
+    universe's edge: derivative sets stretched to [-2, 2] see S'_n = 1 for
+    any rate beyond phi_dS."""
+    stretched = {label: tuple(2.0 * np.array(triangle))
+                 for label, triangle in DEFAULT.derivative_sets.items()}
+    wide = FuzzyRules(derivative_sets=stretched,
+                      derivative_universe=(-2.0, 2.0, 301))
+    S, phi_s, phi_ds = 0.4e-3, 2e-3, 0.12
+    rates = np.array([1.5, 2.0, -3.0]) * phi_ds
+    at_edge = fuzzy_surface(S / phi_s, np.sign(rates), wide)
+    np.testing.assert_array_equal(fuzzy_sign(S, rates, phi_s, phi_ds, wide),
+                                  at_edge)
+    # ... which the stretched sets tell apart from S'_n = 1.5 or 2.
+    assert np.all(np.abs(fuzzy_surface(S / phi_s, rates[:2] / phi_ds, wide)
+                         - at_edge[:2]) > 1e-3)
+
+
 def test_near_origin_slope_matches_skfuzzy(reference_system):
     # design.md: near the origin f is about 2.24 per unit of S_n or S'_n.
     h = 5e-3
