@@ -827,9 +827,9 @@ def fuzzy_sign(S, dS, phi_s, phi_ds, rules=DEFAULT):
     S, dS : array_like
         Sliding variable and its rate.
     phi_s : float or array_like
-        Boundary-layer width phi_S (> 0): S_n = S / phi_s.
+        Boundary-layer width phi_S (finite, > 0): S_n = S / phi_s.
     phi_ds : float or array_like
-        Rate scale phi_dS (> 0): S'_n = clip(dS / phi_ds, -1, 1).
+        Rate scale phi_dS (finite, > 0): S'_n = clip(dS / phi_ds, -1, 1).
     rules : FuzzyRules, optional
 
     Returns
@@ -841,12 +841,18 @@ def fuzzy_sign(S, dS, phi_s, phi_ds, rules=DEFAULT):
     Raises
     ------
     ValueError
-        If `phi_s` or `phi_ds` is not > 0.
+        If `phi_s` or `phi_ds` is not a finite number > 0 everywhere.
     """
     packed = _check_rules(rules)
     for name, value in (("phi_s", phi_s), ("phi_ds", phi_ds)):
-        if not np.all(np.asarray(value, dtype=float) > 0):
-            raise ValueError(f"{name}: must be > 0, got {value!r}")
+        # What SwitchingParams accepts: an infinite phi_s would make S_n
+        # zero for every S.
+        try:
+            widths = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            widths = np.array(np.nan)
+        if not np.all(np.isfinite(widths) & (widths > 0)):
+            raise ValueError(f"{name}: must be finite and > 0, got {value!r}")
     shape, flat = _flat((S, dS, phi_s, phi_ds))
     return _sign_batch(*flat, packed).reshape(shape)[()]
 

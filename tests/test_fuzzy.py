@@ -434,11 +434,20 @@ def test_bad_switching_params_are_rejected(changes, words):
         assert word in str(error.value)
 
 
-def test_fuzzy_sign_rejects_nonpositive_widths():
-    with pytest.raises(ValueError, match="phi_s: must be > 0, got 0"):
+def test_fuzzy_sign_rejects_widths_that_switching_params_rejects():
+    with pytest.raises(ValueError,
+                       match="phi_s: must be finite and > 0, got 0"):
         fuzzy_sign(0.1, 0.0, 0.0, 0.12)
-    with pytest.raises(ValueError, match="phi_ds: must be > 0"):
+    with pytest.raises(ValueError, match="phi_ds: must be finite and > 0"):
         fuzzy_sign(0.1, 0.0, 2e-3, [0.1, -0.1])
+    # An infinite phi_S would give S_n = 0 for every S: the sign of
+    # nothing. SwitchingParams refuses it too.
+    with pytest.raises(ValueError, match=r"phi_s: .* got \[0.002, inf\]"):
+        fuzzy_sign(1e-3, 0.0, [2e-3, np.inf], 0.12)
+    with pytest.raises(ValueError, match="phi_ds: .* got nan"):
+        fuzzy_sign(1e-3, 0.0, 2e-3, np.nan)
+    with pytest.raises(ValueError, match="phi_ds: .* got 'wide'"):
+        fuzzy_sign(1e-3, 0.0, 2e-3, "wide")
     with pytest.raises(ValueError, match="rules: must be a FuzzyRules"):
         fuzzy_surface(0.1, 0.0, rules=DEFAULT.table)
 
