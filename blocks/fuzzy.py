@@ -37,6 +37,17 @@ degrees at the joints' 100 Hz ringing, and a ramp's slope is reached with
 a 1 ms time constant. The filter needs nothing but S, so the switching
 block does not depend on the observer or the motor model; it adds one
 fast pole per joint at -w_c.
+
+Sampled every T_s (a digital controller, see
+:func:`~flexforce.diagrams.hybrid.realism_blocks`), the compiled engine
+holds the outputs and steps the state by forward Euler::
+
+    dS_k = w_c (S_k - xi_k),    xi_{k+1} = xi_k + w_c T_s (S_k - xi_k)
+
+that is ``dS = w_c (z - 1) / (z - 1 + w_c T_s) S``, python-control's
+``sample_system(..., method="euler")`` of the filter. Its pole 1 - w_c T_s
+is stable for w_c T_s < 2, alternates in sign above 1, and at w_c T_s = 1
+the estimate is the backward difference ``(S_k - S_{k-1}) / T_s``.
 """
 
 from __future__ import annotations

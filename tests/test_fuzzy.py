@@ -14,6 +14,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from flexforce.blocks import fuzzy
+from flexforce.blocks.params import signals
 from flexforce.blocks.fuzzy import (DEFAULT, INPUT_LABELS, OUTPUT_LABELS,
                                     FuzzyRules, SwitchingParams, fuzzy_sign,
                                     fuzzy_surface, skfuzzy_system, switching,
@@ -519,6 +520,78 @@ def simulate_filter(time, S, bandwidth):
         solve_ivp_method="LSODA",
         solve_ivp_kwargs=dict(rtol=1e-10, atol=1e-13))
     return response.outputs[3:]
+
+
+def test_linearised_filter_is_w_s_over_s_plus_w():
+    """python-control's linearisation of the block, reduced to S[i] ->
+    dS[i], against its own tf(w_c s / (s + w_c)); inside the sat layer
+    the block is linear, sgn = S / stc_phi."""
+    bandwidth = np.array([1000.0, 500.0, 2000.0])
+    stc_phi = np.array([2e-3, 1e-3, 4e-3])
+    block = switching(stc_sign="sat", stc_phi=stc_phi,
+                      fuzzy_derivative_bandwidth=bandwidth)
+    S0 = np.array([4e-4, -3e-4, 1e-4])
+    linear = ct.linearize(block, S0, S0)
+    frequencies = 1j * np.logspace(0, 5, 11)
+    for i in range(3):
+        # (minreal of a StateSpace needs slycot; of a tf it does not.)
+        estimate = ct.minreal(ct.ss2tf(linear[3 + i, i]), verbose=False)
+        expected = ct.tf([bandwidth[i], 0.0], [1.0, bandwidth[i]])
+        assert len(estimate.den[0][0]) == 2            # first order
+        np.testing.assert_allclose(ct.poles(estimate), [-bandwidth[i]],
+                                   rtol=1e-6)
+        np.testing.assert_allclose(estimate(frequencies),
+                                   expected(frequencies), rtol=1e-6)
+    np.testing.assert_allclose(linear.D[:3], np.diag(1.0 / stc_phi),
+                               rtol=1e-6)
+    assert np.all(linear.C[:3] == 0.0)
+    # Each joint's estimate depends on its own S only.
+    off_diagonal = ~np.eye(3, dtype=bool)
+    for matrix in (linear.A, linear.B, linear.C[3:], linear.D[3:]):
+        assert np.all(matrix[off_diagonal] == 0.0)
+
+
+def test_sampled_filter_is_python_controls_euler_discretisation():
+    """Sampled by the compiled engine (a digital controller, see
+    realism_blocks), the filter is the forward-Euler discretisation
+    (control.sample_system(method="euler")) of w_c s / (s + w_c): pole
+    1 - w_c T_s, here 0.4 (smooth), 0 (the backward difference) and -0.5
+    (alternating, still stable)."""
+    from flexforce.analysis.engine import compile_diagram
+    from flexforce.blocks.reference import circle
+
+    period, dt = 1e-3, 1e-4
+    bandwidth = np.array([600.0, 1000.0, 1500.0])
+    block = switching(stc_sign="sat", fuzzy_derivative_bandwidth=bandwidth)
+    # The circle's moving coordinates (the default circle lies in y-z).
+    feeds = ["p_d[1]", "p_d[2]", "dp_d[1]"]
+    diagram = ct.interconnect(
+        [circle(), block],
+        connections=[[f"sign.S[{i}]", f"reference.{feed}"]
+                     for i, feed in enumerate(feeds)],
+        outlist=[f"sign.dS[{i}]" for i in range(3)]
+        + [f"reference.{feed}" for feed in feeds],
+        outputs=signals("dS") + signals("S"), check_unused=False)
+    S0 = diagram.output(0.0, np.zeros(diagram.nstates), [])[3:]
+    result = compile_diagram(diagram, announce=False).simulate(
+        0.1, dt=dt, x0=switching_initial_state(S0),
+        sample_periods={"sign": period})
+    every = round(period / dt)
+    samples = result.outputs[0][::every]
+    for i in range(3):
+        continuous = ct.ss(-bandwidth[i], bandwidth[i], -bandwidth[i],
+                           bandwidth[i])
+        discrete = ct.sample_system(continuous, period, method="euler")
+        expected = ct.forced_response(
+            discrete, T=result.time[::every], U=samples[:, 3 + i],
+            X0=S0[i]).outputs
+        scale = np.abs(expected).max()
+        assert scale > 1e-5
+        np.testing.assert_allclose(samples[:, i], expected, rtol=0,
+                                   atol=1e-9 * scale)
+        # Held between the samples.
+        held = result.outputs[0][:-1, i].reshape(-1, every)
+        assert np.all(held == held[:, :1])
 
 
 def test_filtered_derivative_of_a_ramp():
