@@ -229,9 +229,17 @@ def test_fuzzy_sign_normalises_and_clips():
     dS = np.array([0.3, -0.05, 0.01, -0.2, 0.02])
     expected = fuzzy_surface(S / 2e-3, np.clip(dS / 0.12, -1, 1))
     np.testing.assert_array_equal(fuzzy_sign(S, dS, 2e-3, 0.12), expected)
-    # phi_s and phi_ds broadcast, one per joint.
-    per_joint = fuzzy_sign(S[:3], dS[:3], [1e-3, 2e-3, 4e-3], 0.12)
-    np.testing.assert_array_equal(per_joint[1], expected[1])
+    # phi_s and phi_ds broadcast along the last axis, one per joint, over
+    # a leading batch axis.
+    phi_s, phi_ds = np.array([1e-3, 2e-3, 4e-3]), np.array([0.05, 0.12, 0.4])
+    S, dS = S[:3] * [[1.0], [0.5]], dS[:3] * [[1.0], [-2.0]]
+    per_joint = fuzzy_sign(S, dS, phi_s, phi_ds)
+    assert per_joint.shape == (2, 3)
+    for batch, joint in np.ndindex(2, 3):
+        S_n, dS_n = S[batch, joint] / phi_s[joint], dS[batch, joint]
+        expected = np.sign(S_n) if abs(S_n) >= 1 else fuzzy_surface(
+            S_n, np.clip(dS_n / phi_ds[joint], -1.0, 1.0))
+        assert per_joint[batch, joint] == expected
 
 
 def test_rate_is_clipped_at_one_when_the_derivative_universe_is_wider():
