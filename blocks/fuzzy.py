@@ -928,13 +928,17 @@ class SwitchingParams(BlockParams):
         (boundary layer ``clip(S / stc_phi, -1, 1)``) or ``"fuzzy"``
         (:func:`fuzzy_sign`).
     stc_phi : float or array_like of 3
-        Width of the sat boundary layer, > 0.
+        Width of the sat boundary layer in units of S (rad/s for the
+        super-twisting controller's S = beta e + e'), finite, > 0.
     fuzzy_phi_s : float or array_like of 3
-        Boundary-layer width phi_S of the fuzzy sign, > 0.
+        Boundary-layer width phi_S of the fuzzy sign, units of S, finite,
+        > 0.
     fuzzy_phi_ds : float or array_like of 3
-        Rate scale phi_dS of the fuzzy sign, 1/s units of S, > 0.
+        Rate scale phi_dS of the fuzzy sign, units of S per second
+        (rad/s^2), finite, > 0.
     fuzzy_derivative_bandwidth : float or array_like of 3
-        w_c of the filtered derivative that estimates S', rad/s, > 0.
+        w_c of the filtered derivative that estimates S', rad/s, finite,
+        > 0 (sampled every T_s, stable only for w_c T_s < 2).
     fuzzy_rules : FuzzyRules
         Sets and rule table.
 
