@@ -206,8 +206,9 @@ def _digital(scenario, rate, name):
             f"{1.0 / solver.log_rate:g} s; for such a rate set "
             f"realism.controller_rate and solver.dt in a scenario file")
     scenario = _with(scenario, "realism", controller_rate=rate)
-    # Sampled, the S' filter is stable only for w_c / rate < 2 (see
-    # realism_blocks); at lower rates it becomes a backward difference.
+    # Sampled, the S' filter is stable only for w_c / rate < 2
+    # (SwitchingParams.check_sampled); at lower rates it becomes a backward
+    # difference.
     bandwidth = np.minimum(scenario.sign.fuzzy_derivative_bandwidth, rate)
     scenario = _with(scenario, "sign", fuzzy_derivative_bandwidth=bandwidth)
     return _with(scenario, "solver", dt=step)

@@ -970,6 +970,25 @@ class SwitchingParams(BlockParams):
             raise ValueError(f"{self.key('fuzzy_rules')}: must be a "
                              f"FuzzyRules, got {self.fuzzy_rules!r}")
 
+    def check_sampled(self, period):
+        """Refuse a period at which the sampled S' filter is unstable.
+
+        Sampled, ``xi' = w_c (S - xi)`` takes forward-Euler steps ``xi <-
+        xi + w_c T_s (S - xi)``: its pole ``1 - w_c T_s`` leaves the unit
+        circle at ``w_c T_s = 2``, and its state then grows without bound
+        while S stays small. ``w_c T_s = 1`` is the backward difference.
+        """
+        widest = float(np.max(self.fuzzy_derivative_bandwidth))
+        ratio = widest * period
+        if ratio >= 2.0:
+            raise ValueError(
+                f"{self.key('fuzzy_derivative_bandwidth')}: {widest:g} rad/s "
+                f"is too wide for a sample period of {period:g} s ("
+                f"{1.0 / period:g} Hz): the sampled S' filter is stable only "
+                f"for w_c T_s < 2 (got {ratio:.3g}); use w_c <= "
+                f"{1.0 / period:g} rad/s (w_c T_s = 1 is a backward "
+                f"difference) or a shorter period")
+
     def packed_field(self, name):
         if name == "stc_sign":
             return np.array([float(SWITCHING_MODES.index(self.stc_sign))])

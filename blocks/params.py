@@ -169,6 +169,25 @@ class BlockParams:
                     f"fields are {', '.join(names)})")
         return dataclasses.replace(params, **overrides)
 
+    def check_sampled(self, period):
+        """Refuse a sample period at which the block's held steps fail.
+
+        A sampled block's state takes forward-Euler steps of `period`; a
+        block whose parameters make that step unstable overrides this.
+        The engine calls it for every sampled block of a run, with the
+        parameters of each member.
+
+        Parameters
+        ----------
+        period : float
+            Sample period, s, > 0.
+
+        Raises
+        ------
+        ValueError
+            Naming the parameter and the largest value accepted.
+        """
+
     def key(self, field):
         """Return the flat params key of `field`, e.g. ``'stc_beta'``."""
         return self.prefix + self.renamed.get(field, field)

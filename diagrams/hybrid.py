@@ -23,7 +23,6 @@ signal names; the builder checks that every input has exactly one source.
 from __future__ import annotations
 
 import control as ct
-import numpy as np
 
 from flexforce.blocks.environment import wall
 from flexforce.blocks.force_pi import force_pi
@@ -179,8 +178,10 @@ def realism_blocks(blocks, scenario):
     ------
     ValueError
         If the controller's sample period is not a whole number of the
-        engine's steps ``solver.dt``, or the sampled S' filter would be
-        unstable (``fuzzy_derivative_bandwidth / controller_rate >= 2``).
+        engine's steps ``solver.dt``, or a sampled block refuses the period
+        (:meth:`~flexforce.blocks.params.BlockParams.check_sampled`: the
+        S' filter with ``fuzzy_derivative_bandwidth / controller_rate >=
+        2``).
     """
     realism = scenario.realism
     extra = []
@@ -209,29 +210,17 @@ def realism_blocks(blocks, scenario):
                 f"realism.controller_rate: {realism.controller_rate:g} Hz "
                 f"holds the controller for {period:.6g} s, which is not a "
                 f"whole number of steps solver.dt = {scenario.solver.dt:g} s")
-        bandwidth = getattr(getattr(blocks["sign"], "block_params", None),
-                            "fuzzy_derivative_bandwidth", None)
-        if bandwidth is not None:
-            _check_sampled_filter(bandwidth, realism.controller_rate)
         for name in ("controller", "sign"):
+            block_params = getattr(blocks[name], "block_params", None)
+            if block_params is not None:
+                try:
+                    block_params.check_sampled(period)
+                except ValueError as error:
+                    raise ValueError(
+                        f"controller.{name}.{error} (realism.controller_rate "
+                        f"= {realism.controller_rate:g} Hz)") from None
             blocks[name].sample_period = period
     return extra
-
-
-def _check_sampled_filter(bandwidth, rate):
-    # Sampled, the filter xi' = w_c (S - xi) takes forward-Euler steps
-    # xi <- xi + (w_c / rate) (S - xi): its pole 1 - w_c / rate leaves the
-    # unit circle at w_c / rate = 2, and its state then grows without bound
-    # while S stays small. w_c = rate is the backward difference.
-    ratio = np.max(bandwidth) / rate
-    if ratio >= 2.0:
-        raise ValueError(
-            f"controller.sign.fuzzy_derivative_bandwidth: "
-            f"{np.max(bandwidth):g} rad/s is too wide for "
-            f"realism.controller_rate = {rate:g} Hz: the sampled S' filter "
-            f"is stable only for w_c / rate < 2 (got {ratio:.3g}); use "
-            f"w_c <= {rate:g} rad/s (w_c = rate is a backward difference) "
-            f"or a faster rate")
 
 
 def diagram_params(scenario, replace=None, add=()):

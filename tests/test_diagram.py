@@ -270,13 +270,27 @@ def test_a_sampled_filter_that_would_be_unstable_is_refused():
                                         controller_rate=rate),
             sign=dataclasses.replace(SCENARIO.sign,
                                      fuzzy_derivative_bandwidth=bandwidth))
-    with pytest.raises(ValueError, match=r"controller.sign.fuzzy_derivative"
+    with pytest.raises(ValueError, match=r"^controller.sign.fuzzy_derivative"
                                          r"_bandwidth: 1000 rad/s is too "
-                                         r"wide for realism.controller_rate "
-                                         r"= 500 Hz.*\(got 2\)"):
+                                         r"wide for a sample period of "
+                                         r"0.002 s \(500 Hz\).*\(got 2\).*"
+                                         r"\(realism.controller_rate = 500 "
+                                         r"Hz\)$"):
         hybrid_force_position(digital(500.0, 1000.0))
     hybrid_force_position(digital(500.0, [999.0, 500.0, 100.0]))
-    hybrid_force_position(digital(1000.0, 1000.0))
+    diagram = hybrid_force_position(digital(1000.0, 1000.0))
+    # A run's params pass the same check, member by member.
+    engine = compile_diagram(diagram, announce=False)
+    wide = {"fuzzy_derivative_bandwidth": 2500.0}
+    with pytest.raises(ValueError, match=r"^fuzzy_derivative_bandwidth: "
+                                         r"2500 rad/s is too wide for a "
+                                         r"sample period of 0.001 s"):
+        engine.simulate(1e-3, dt=1e-4, x0=np.zeros(diagram.nstates),
+                        params=wide)
+    with pytest.raises(ValueError, match=r"^params\[1\]: fuzzy_derivative_"
+                                         r"bandwidth: 2500 rad/s"):
+        engine.simulate(1e-3, dt=1e-4, x0=np.zeros(diagram.nstates),
+                        params=[{}, wide])
 
 
 def test_the_start_follows_replacement_plant_and_reference():

@@ -358,18 +358,24 @@ class CompiledDiagram:
 
     # -- argument preparation ------------------------------------------------
 
-    def _packed_params(self, members):
+    def _packed_params(self, members, periods):
         """Per block, the (N, P) matrix of packed parameters of the members.
 
         A member's flat dict overrides the diagram's params, which override
-        the block's own, as python-control merges them.
+        the block's own, as python-control merges them. The parameters of
+        a block sampled every ``periods[b]`` s (0: continuous) must accept
+        that period (``check_sampled``).
         """
         packed = []
-        for _, params, base, _ in self._block_settings():
+        for (_, params, base, _), period in zip(self._block_settings(),
+                                                periods):
             rows = []
             for index, flat in enumerate(members):
                 try:
-                    rows.append(params.updated({**base, **flat}).pack())
+                    member = params.updated({**base, **flat})
+                    if period > 0:
+                        member.check_sampled(period)
+                    rows.append(member.pack())
                 except ValueError as error:
                     if len(members) == 1:
                         raise
@@ -635,8 +641,8 @@ class CompiledDiagram:
             threads = whole
         param_list, x0, const = self._members(params, x0, inputs)
         count = x0.shape[0]
-        packed = self._packed_params(param_list)
         every, period = self._sampling(sample_periods, dt)
+        packed = self._packed_params(param_list, period)
 
         out_rows = self._select(self.output_labels, log_outputs, "log_outputs")
         state_rows = [] if log_states is False else self._select(
