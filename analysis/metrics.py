@@ -82,20 +82,26 @@ def _resample(time, values, rate):
 
 
 def _high_pass_rms(time, values, cutoff):
-    if len(time) < 16:
-        return np.full(values.shape[1], np.nan)
+    """RMS per column of `values` above `cutoff` Hz; NaN for a column that
+    is not finite throughout (the last row of a run that stopped on a NaN),
+    and for every column of too short or too coarse a log."""
+    rms = np.full(values.shape[1], np.nan)
+    finite = np.all(np.isfinite(values), axis=0)
+    if len(time) < 16 or not finite.any():
+        return rms
     rate = 1.0 / np.median(np.diff(time))
     if rate < 4.0 * cutoff:
-        return np.full(values.shape[1], np.nan)
+        return rms
     # Here, not at the top: run.horizon_notes reads this module's windows
     # before a prepared run simulates, which scipy.signal's import would
     # delay.
     from scipy import signal as sps
     sos = sps.butter(4, cutoff, btype="highpass", fs=rate, output="sos")
     padlen = min(3 * (2 * len(sos) + 1), len(time) - 1)
-    filtered = sps.sosfiltfilt(sos, sps.detrend(values, axis=0), axis=0,
-                               padlen=padlen)
-    return _rms(filtered)
+    filtered = sps.sosfiltfilt(sos, sps.detrend(values[:, finite], axis=0),
+                               axis=0, padlen=padlen)
+    rms[finite] = _rms(filtered)
+    return rms
 
 
 def _time_after_which(time, good):
@@ -167,7 +173,9 @@ def compute_metrics(result, settling_time=1.0, disturbance_time=None,
         out[f"force_error_rms_N_{name}"] = _rms(force_error[mask])
         out[f"force_error_max_N_{name}"] = _max_abs(force_error[mask])
     if has_disturbance:
-        outside = np.abs(force_error[after]) >= 1.0
+        # A NaN error (the last row of a run that stopped on it) is not
+        # within the band: nothing shows that the force came back.
+        outside = ~(np.abs(force_error[after]) < 1.0)
         t_after = time[after]
         if not outside.any():
             out["force_recovery_s"] = 0.0

@@ -368,3 +368,26 @@ def test_torque_windows_without_a_disturbance_start_at_t_s(disturbance_time):
     assert metrics["chattering_index"][2] == pytest.approx(0.0, abs=1e-9)
     np.testing.assert_allclose(metrics["tau_peak_Nm"], [2.0, 4.0, 1.0],
                                rtol=1e-9)
+
+
+def test_a_run_cut_short_on_a_nan_keeps_its_other_metrics():
+    # A diverged run keeps the row on which the engine stopped, where a
+    # block's output may already be NaN (design.md 11 windows, run to 3 s):
+    # tau on joint 1 and F at the last sample. The 2 kHz, 0.1 N m sine of
+    # joints 2 and 3 still has its RMS 0.1 / sqrt(2); joint 1's torque
+    # metrics are undefined. The force error is 5 N from the payload on and
+    # unknown at the end: it is never back within 1 N for good.
+    t = synthetic(horizon=3.0).time
+    tau = np.column_stack([np.zeros_like(t)]
+                          + [0.1 * np.sin(2 * np.pi * 2000 * t)] * 2)
+    tau[-1, 0] = np.nan
+    F = np.where(t < T_DIST, 200.0, 205.0)
+    F[-1] = np.nan
+    metrics = compute_metrics(synthetic(horizon=3.0, tau=tau, F=F), T_S,
+                              T_DIST)
+    hf = metrics["tau_hf_rms_Nm"]
+    assert hf[0] is None
+    assert hf[1:] == pytest.approx([0.1 / math.sqrt(2)] * 2, rel=0.02)
+    assert metrics["chattering_index"][0] is None
+    assert metrics["force_recovery_s"] is None
+
