@@ -12,11 +12,16 @@ import numpy as np
 
 __all__ = ["compute_metrics", "empty_metric_reasons", "contact_lost_at",
            "METRIC_KEYS",
-           "HF_CUTOFF_HZ", "POST_WINDOW_DELAY_S", "OBSERVER_START_S",
+           "HF_CUTOFF_HZ", "CHATTER_SAMPLE_RATE_HZ", "POST_WINDOW_DELAY_S",
+           "OBSERVER_START_S",
            "STEADY_METRICS", "POST_METRICS", "CHATTER_METRICS"]
 
 HF_CUTOFF_HZ = 500.0
 """Torque above this frequency counts as switching, not joint ringing."""
+
+CHATTER_SAMPLE_RATE_HZ = 1000.0
+"""``chattering_index`` samples the torque at this rate, Hz (design.md
+section 11)."""
 
 POST_WINDOW_DELAY_S = 0.5
 """The post-disturbance window starts this long after the payload, s
@@ -73,12 +78,20 @@ def _window(time, start, stop=np.inf):
     return (time >= start - 1e-12) & (time < stop - 1e-12)
 
 
-def _resample(time, values, rate):
-    """Samples of `values` at `rate` Hz on the window's own grid (nearest)."""
+def _variation_per_second(time, values, rate):
+    """Total variation per second of each column of `values` sampled at
+    `rate` Hz from the window's first sample on (each instant takes the
+    first logged sample at or after it); NaN when the log is coarser than
+    `rate` or the window shorter than one period, which leave no such
+    samples to count."""
     step = 1.0 / rate
+    if (time[-1] - time[0] < step - 1e-12
+            or np.median(np.diff(time)) > step + 1e-12):
+        return np.full(values.shape[1], np.nan)
     grid = np.arange(time[0], time[-1] + 0.5 * step, step)
     index = np.clip(np.searchsorted(time, grid - 1e-12), 0, len(time) - 1)
-    return values[index]
+    variation = np.sum(np.abs(np.diff(values[index], axis=0)), axis=0)
+    return variation / (time[-1] - time[0])
 
 
 def _high_pass_rms(time, values, cutoff):
@@ -138,7 +151,8 @@ def compute_metrics(result, settling_time=1.0, disturbance_time=None,
         ``sliding_max_steady``, the largest ``abs(S)`` per joint (rad/s)
         in the chattering index's window. Per-joint values are lists of
         3; a value that the run cannot define (no disturbance, too short a
-        run, too coarse a log) is None.
+        run, too coarse a log: ``chattering_index`` needs 1 kHz,
+        ``tau_hf_rms_Nm`` 2 kHz) is None.
     """
     time = np.asarray(result.time)
     if time.size == 0:
@@ -202,10 +216,8 @@ def compute_metrics(result, settling_time=1.0, disturbance_time=None,
     tau = sig["tau"]
     if chatter.sum() > 2:
         t_win, tau_win = time[chatter], tau[chatter]
-        sampled = _resample(t_win, tau_win, 1000.0)
-        duration = t_win[-1] - t_win[0]
-        out["chattering_index"] = (np.sum(np.abs(np.diff(sampled, axis=0)),
-                                          axis=0) / duration)
+        out["chattering_index"] = _variation_per_second(
+            t_win, tau_win, CHATTER_SAMPLE_RATE_HZ)
         out["tau_hf_rms_Nm"] = _high_pass_rms(t_win, tau_win, HF_CUTOFF_HZ)
         out["sliding_max_steady"] = _max_abs(sig["S"][chatter])
     else:

@@ -391,3 +391,23 @@ def test_a_run_cut_short_on_a_nan_keeps_its_other_metrics():
     assert metrics["chattering_index"][0] is None
     assert metrics["force_recovery_s"] is None
 
+
+def test_chattering_index_needs_1_khz_samples():
+    # design.md 11 samples tau at 1 kHz. A log at 500 Hz cannot: a 250 Hz
+    # sine, 1000 N m/s at 1 kHz (samples 0, 1, 0, -1), would read 0 there.
+    # Nor can a window shorter than one 1 kHz period (0.2 ms after
+    # t_dist + 0.5 s): no two samples, no variation to count.
+    def sine(t):
+        return np.column_stack([np.sin(2 * np.pi * 250 * t)] * 3)
+
+    fine = synthetic(rate=1000.0).time
+    assert compute_metrics(synthetic(rate=1000.0, tau=sine(fine)), T_S,
+                           T_DIST)["chattering_index"] == pytest.approx(
+        [1000.0] * 3, rel=1e-9)
+    coarse = synthetic(rate=500.0).time
+    assert compute_metrics(synthetic(rate=500.0, tau=sine(coarse)), T_S,
+                           T_DIST)["chattering_index"] == [None] * 3
+    short = synthetic(horizon=T_DIST + 0.5002).time
+    assert compute_metrics(synthetic(horizon=T_DIST + 0.5002,
+                                     tau=sine(short)), T_S,
+                           T_DIST)["chattering_index"] == [None] * 3
