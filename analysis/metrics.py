@@ -75,6 +75,11 @@ def _max_abs(x, axis=0):
 
 
 def _window(time, start, stop=np.inf):
+    """Samples in [start, stop); none when the run ends at or before
+    `start`, where the window would hold one sample and no time
+    (:func:`empty_metric_reasons` calls such a window empty)."""
+    if time[-1] <= start + 1e-12:
+        return np.zeros(time.shape, bool)
     return (time >= start - 1e-12) & (time < stop - 1e-12)
 
 
@@ -315,7 +320,7 @@ def empty_metric_reasons(end, settling_time, disturbance_time,
         post = "the scenario has no payload (plant.payload_mass = 0)"
     elif end <= disturbance_time:
         post = f"{passes} the payload at {disturbance_time:g} s"
-    elif end < disturbance_time + POST_WINDOW_DELAY_S:
+    elif end <= disturbance_time + POST_WINDOW_DELAY_S:
         post = (f"{passes} the post-disturbance window starts at "
                 f"{disturbance_time + POST_WINDOW_DELAY_S:g} s (the payload "
                 f"at {disturbance_time:g} s + {POST_WINDOW_DELAY_S:g} s)")
@@ -336,7 +341,7 @@ def empty_metric_reasons(end, settling_time, disturbance_time,
         chatter = reasons.get(STEADY_METRICS[0])
     if chatter is not None:
         reasons.update(dict.fromkeys(CHATTER_METRICS, chatter))
-    if end < OBSERVER_START_S:
+    if end <= OBSERVER_START_S:
         reasons["observer_error_max_rad"] = (
             f"{passes} the observer's window starts at "
             f"{OBSERVER_START_S:g} s")

@@ -5,7 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from flexforce.analysis.metrics import METRIC_KEYS, compute_metrics
+from flexforce.analysis.metrics import (
+    CHATTER_METRICS, METRIC_KEYS, POST_METRICS, STEADY_METRICS, compute_metrics,
+    empty_metric_reasons)
 from flexforce.analysis.results import SimulationResult, group_signals
 
 RATE = 10000.0
@@ -411,3 +413,23 @@ def test_chattering_index_needs_1_khz_samples():
     assert compute_metrics(synthetic(horizon=T_DIST + 0.5002,
                                      tau=sine(short)), T_S,
                            T_DIST)["chattering_index"] == [None] * 3
+
+
+@pytest.mark.parametrize("horizon", [0.05, 0.1, 0.5, 1.0, 1.5, 2.0, 2.2,
+                                     2.5, 3.0])
+def test_empty_metrics_are_those_empty_metric_reasons_names(horizon):
+    # What compute_metrics leaves empty on a run that ends at `horizon` and
+    # what empty_metric_reasons (the notes of `flexforce run` and of the
+    # report) says will be empty are the same keys. A window that starts
+    # where the run ends holds one sample and no time: it is empty (a
+    # horizon of exactly t_s or t_dist + 0.5 s). (Windows of a few
+    # milliseconds, too short for the torque metrics, are not judged here.)
+    t = synthetic(horizon=horizon).time
+    tau = np.column_stack([np.sin(2 * np.pi * 50 * t)] * 3)
+    metrics = compute_metrics(synthetic(horizon=horizon, tau=tau), T_S,
+                              T_DIST)
+    judged = set(STEADY_METRICS + POST_METRICS + CHATTER_METRICS
+                 + ("observer_error_max_rad",))
+    empty = {key for key in judged if metrics[key] is None
+             or metrics[key] == [None, None, None]}
+    assert empty == set(empty_metric_reasons(horizon, T_S, T_DIST))
