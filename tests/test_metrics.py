@@ -433,3 +433,74 @@ def test_empty_metrics_are_those_empty_metric_reasons_names(horizon):
     empty = {key for key in judged if metrics[key] is None
              or metrics[key] == [None, None, None]}
     assert empty == set(empty_metric_reasons(horizon, T_S, T_DIST))
+
+
+def test_high_frequency_torque_splits_at_500_hz():
+    # design.md 11: the part of tau above 500 Hz. 1 N m at 250 Hz (below)
+    # and 1 N m at 1 kHz (above), one per joint, and both on joint 3. The
+    # high-pass is not a brick wall: it passes 0.4% of 250 Hz and 99.6%
+    # of 1 kHz, inside the bounds below; a cut-off at 250 Hz or 1 kHz
+    # would pass half of one of them.
+    t = synthetic().time
+    low = np.sin(2 * np.pi * 250 * t)
+    high = np.sin(2 * np.pi * 1000 * t + 0.3)
+    metrics = compute_metrics(
+        synthetic(tau=np.column_stack([low, high, low + high])), T_S, T_DIST)
+    hf = metrics["tau_hf_rms_Nm"]
+    assert hf[0] < 0.01
+    assert hf[1] == pytest.approx(1 / math.sqrt(2), rel=0.01)
+    assert hf[2] == pytest.approx(1 / math.sqrt(2), rel=0.01)
+
+
+@pytest.mark.parametrize("rate", [1000.0, 2000.0, 10000.0, 20000.0])
+def test_chattering_index_does_not_depend_on_the_log_rate(rate):
+    # Sampled at 1 kHz, a sine of amplitude A at f = 50 or 250 Hz has its
+    # peaks among the samples: total variation 4 A f per second, whatever
+    # the rate of the log that the 1 kHz samples come from.
+    t = synthetic(rate=rate).time
+    tau = np.column_stack([2.0 * np.sin(2 * np.pi * 50 * t),
+                           np.sin(2 * np.pi * 250 * t), np.ones_like(t)])
+    metrics = compute_metrics(synthetic(rate=rate, tau=tau), T_S, T_DIST)
+    np.testing.assert_allclose(metrics["chattering_index"],
+                               [400.0, 1000.0, 0.0], rtol=1e-9, atol=1e-9)
+
+
+def test_recovery_undefined_when_the_force_never_comes_back():
+    # 5 N off from the payload to the end: never within 1 N for good.
+    t = synthetic().time
+    F = np.where(t < T_DIST, 200.0, 205.0)
+    assert compute_metrics(synthetic(F=F), T_S,
+                           T_DIST)["force_recovery_s"] is None
+
+
+def test_a_tilted_wall_of_its_own_rest_point():
+    # Wall normal n = (1, 1, 0) / sqrt(2), passed unnormalised, through
+    # p_e = (0.5, 0.1, 0); in-plane unit vectors u = (1, -1, 0) / sqrt(2)
+    # and z. The contact point sits 20 mm along n, 3 mm along u and 4 mm
+    # along z off p_d = p_e + 10 mm n + r (cos t u + sin t z): in-plane
+    # error 5 mm, penetration 30 mm.
+    n = np.array([1.0, 1.0, 0.0]) / math.sqrt(2)
+    u = np.array([1.0, -1.0, 0.0]) / math.sqrt(2)
+    z = np.array([0.0, 0.0, 1.0])
+    wall_point = np.array([0.5, 0.1, 0.0])
+    t = synthetic().time
+    p_d = (wall_point + 0.01 * n + 0.1 * np.cos(t)[:, None] * u
+           + 0.1 * np.sin(t)[:, None] * z)
+    p = p_d + 0.02 * n + 0.003 * u + 0.004 * z
+    metrics = compute_metrics(synthetic(p=p, p_d=p_d), T_S, T_DIST,
+                              wall_normal=3.0 * n, wall_point=wall_point)
+    assert metrics["position_error_rms_m"] == pytest.approx(0.005, rel=1e-9)
+    assert metrics["position_error_max_m"] == pytest.approx(0.005, rel=1e-9)
+    assert metrics["penetration_mean_m"] == pytest.approx(0.03, rel=1e-9)
+
+
+def test_without_a_disturbance_the_chattering_window_is_all_of_t_s_to_end():
+    # design.md 11: [t_s, end] when there is no disturbance. All of the
+    # torque's variation is a 10 N m rise over [t_s, t_s + 0.2 s]: 10 N m
+    # over the window's 5 s, 2 N m/s. A window that started later would
+    # miss the rise.
+    t = synthetic().time
+    rise = 10.0 * np.clip((t - T_S) / 0.2, 0.0, 1.0)
+    tau = np.column_stack([rise, np.zeros_like(t), np.zeros_like(t)])
+    metrics = compute_metrics(synthetic(tau=tau), T_S, None)
+    assert metrics["chattering_index"][0] == pytest.approx(2.0, rel=1e-9)
