@@ -12,12 +12,21 @@ import numpy as np
 
 __all__ = ["compute_metrics", "empty_metric_reasons", "contact_lost_at",
            "METRIC_KEYS",
-           "HF_CUTOFF_HZ", "CHATTER_SAMPLE_RATE_HZ", "POST_WINDOW_DELAY_S",
+           "HF_CUTOFF_HZ", "HF_EDGE_S", "CHATTER_SAMPLE_RATE_HZ",
+           "POST_WINDOW_DELAY_S",
            "OBSERVER_START_S",
            "STEADY_METRICS", "POST_METRICS", "CHATTER_METRICS"]
 
 HF_CUTOFF_HZ = 500.0
 """Torque above this frequency counts as switching, not joint ringing."""
+
+HF_EDGE_S = 0.01
+"""``tau_hf_rms_Nm`` leaves out this long at each end of its window, s.
+
+The high-pass's slowest pole (real part 1200 /s at 500 Hz) decays by
+e^-12 in that time; nearer the window's edges the filtered torque answers
+the cut through the signal (a ringing's curvature there), not the torque's
+content above the cut-off."""
 
 CHATTER_SAMPLE_RATE_HZ = 1000.0
 """``chattering_index`` samples the torque at this rate, Hz (design.md
@@ -100,12 +109,15 @@ def _variation_per_second(time, values, rate):
 
 
 def _high_pass_rms(time, values, cutoff):
-    """RMS per column of `values` above `cutoff` Hz; NaN for a column that
-    is not finite throughout (the last row of a run that stopped on a NaN),
-    and for every column of too short or too coarse a log."""
+    """RMS per column of `values` above `cutoff` Hz, over the window less
+    :data:`HF_EDGE_S` at each end; NaN for a column that is not finite
+    throughout (the last row of a run that stopped on a NaN), and for
+    every column of too short or too coarse a log."""
     rms = np.full(values.shape[1], np.nan)
     finite = np.all(np.isfinite(values), axis=0)
-    if len(time) < 16 or not finite.any():
+    interior = ((time >= time[0] + HF_EDGE_S - 1e-12)
+                & (time <= time[-1] - HF_EDGE_S + 1e-12))
+    if interior.sum() < 16 or not finite.any():
         return rms
     rate = 1.0 / np.median(np.diff(time))
     if rate < 4.0 * cutoff:
@@ -118,7 +130,7 @@ def _high_pass_rms(time, values, cutoff):
     padlen = min(3 * (2 * len(sos) + 1), len(time) - 1)
     filtered = sps.sosfiltfilt(sos, sps.detrend(values[:, finite], axis=0),
                                axis=0, padlen=padlen)
-    rms[finite] = _rms(filtered)
+    rms[finite] = _rms(filtered[interior])
     return rms
 
 

@@ -504,3 +504,20 @@ def test_without_a_disturbance_the_chattering_window_is_all_of_t_s_to_end():
     tau = np.column_stack([rise, np.zeros_like(t), np.zeros_like(t)])
     metrics = compute_metrics(synthetic(tau=tau), T_S, None)
     assert metrics["chattering_index"][0] == pytest.approx(2.0, rel=1e-9)
+
+
+def test_high_frequency_torque_of_ringing_cut_at_its_peak():
+    # The window [t_dist + 0.5, end] starts and ends on a peak of a 10 N m
+    # cosine at 100 Hz (joint ringing, below 500 Hz): its curvature, not
+    # its value, is largest there, which a filter run on the window alone
+    # sees as an edge. Joint 1 adds 0.01 N m at 2 kHz (switching), whose
+    # RMS 0.01 / sqrt(2) is the answer; joint 3, the ringing alone, has
+    # none above 500 Hz (the high-pass leaks 3e-6 of 100 Hz: 2e-5 N m).
+    t = synthetic().time
+    ringing = 10.0 * np.cos(2 * np.pi * 100 * t)
+    switching = 0.01 * np.sin(2 * np.pi * 2000 * t)
+    tau = np.column_stack([ringing + switching, switching, ringing])
+    hf = compute_metrics(synthetic(tau=tau), T_S, T_DIST)["tau_hf_rms_Nm"]
+    assert hf[0] == pytest.approx(0.01 / math.sqrt(2), rel=0.01)
+    assert hf[1] == pytest.approx(0.01 / math.sqrt(2), rel=0.01)
+    assert hf[2] < 1e-4
