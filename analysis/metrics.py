@@ -65,8 +65,8 @@ METRIC_KEYS = (
     "tau_peak_Nm", "sliding_max_steady", "wall_time_s", "simulated_s",
     "rhs_evaluations", "engine", "solver",
 )
-"""The keys of ``metrics.json``, in order: design.md section 11's, plus
-``sliding_max_steady`` and the run's bookkeeping."""
+"""The keys of ``metrics.json``: design.md section 11's, in its order (the
+run's bookkeeping last)."""
 
 
 def _rms(x, axis=0):
@@ -164,9 +164,9 @@ def compute_metrics(result, settling_time=1.0, disturbance_time=None,
     Returns
     -------
     dict
-        The keys of :data:`METRIC_KEYS`: design.md section 11's, plus
-        ``sliding_max_steady``, the largest ``abs(S)`` per joint (rad/s)
-        in the chattering index's window. Per-joint values are lists of
+        The keys of :data:`METRIC_KEYS`, design.md section 11's; among
+        them ``sliding_max_steady``, the largest ``abs(S)`` per joint
+        (rad/s) in the chattering index's window. Per-joint values are lists of
         3; a value that the run cannot define (no disturbance, too short a
         run, too coarse a log: ``chattering_index`` needs 1 kHz,
         ``tau_hf_rms_Nm`` 2 kHz) is None.

@@ -1,6 +1,8 @@
 """The metrics of design.md section 11 on signals whose answers are known."""
 
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -37,6 +39,16 @@ def test_every_key_present_and_json_types():
     assert metrics["rhs_evaluations"] == 10
     assert metrics["engine"] == "test"
     assert len(metrics["flex_max_rad"]) == 3
+
+
+def test_the_keys_are_design_md_section_11s_in_order():
+    # metrics.json holds the keys that design.md section 11 lists, and no
+    # other: every `name` of that section, in the order it names them.
+    design = (Path(__file__).resolve().parent.parent / "docs"
+              / "design.md").read_text()
+    section = design.split("## 11. Metrics")[1].split("\n## ")[0]
+    named = re.findall(r"`([A-Za-z][A-Za-z0-9_]*)`", section)
+    assert tuple(dict.fromkeys(named)) == METRIC_KEYS
 
 
 def test_position_error_is_in_plane_only():
