@@ -20,12 +20,13 @@ __all__ = ["compute_metrics", "empty_metric_reasons", "contact_lost_at",
 HF_CUTOFF_HZ = 500.0
 """Torque above this frequency counts as switching, not joint ringing."""
 
-HF_EDGE_S = 0.01
-"""``tau_hf_rms_Nm`` leaves out this long at each end of its window, s.
+HF_EDGE_S = 0.005
+"""``tau_hf_rms_Nm`` leaves out this long at each end of its window, s, or
+a quarter of a window shorter than 20 ms.
 
 The high-pass's slowest pole (real part 1200 /s at 500 Hz) decays by
-e^-12 in that time; nearer the window's edges the filtered torque answers
-the cut through the signal (a ringing's curvature there), not the torque's
+e^-6 in 5 ms; nearer the window's edges the filtered torque answers the
+cut through the signal (a ringing's curvature there), not the torque's
 content above the cut-off."""
 
 CHATTER_SAMPLE_RATE_HZ = 1000.0
@@ -110,14 +111,15 @@ def _variation_per_second(time, values, rate):
 
 def _high_pass_rms(time, values, cutoff):
     """RMS per column of `values` above `cutoff` Hz, over the window less
-    :data:`HF_EDGE_S` at each end; NaN for a column that is not finite
+    its edges (:data:`HF_EDGE_S`); NaN for a column that is not finite
     throughout (the last row of a run that stopped on a NaN), and for
     every column of too short or too coarse a log."""
     rms = np.full(values.shape[1], np.nan)
     finite = np.all(np.isfinite(values), axis=0)
-    interior = ((time >= time[0] + HF_EDGE_S - 1e-12)
-                & (time <= time[-1] - HF_EDGE_S + 1e-12))
-    if interior.sum() < 16 or not finite.any():
+    edge = min(HF_EDGE_S, 0.25 * (time[-1] - time[0]))
+    interior = ((time >= time[0] + edge - 1e-12)
+                & (time <= time[-1] - edge + 1e-12))
+    if len(time) < 16 or not finite.any():
         return rms
     rate = 1.0 / np.median(np.diff(time))
     if rate < 4.0 * cutoff:

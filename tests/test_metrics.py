@@ -533,3 +533,15 @@ def test_high_frequency_torque_of_ringing_cut_at_its_peak():
     assert hf[0] == pytest.approx(0.01 / math.sqrt(2), rel=0.01)
     assert hf[1] == pytest.approx(0.01 / math.sqrt(2), rel=0.01)
     assert hf[2] < 1e-4
+
+
+def test_high_frequency_torque_of_a_10_ms_window():
+    # A run that ends 10 ms into the post window (short test runs and
+    # sweeps do) still has tau_hf_rms_Nm: its edges shrink to a quarter
+    # of the window, which leaves 5 ms, 10 periods of a 2 kHz sine.
+    t = synthetic(horizon=T_DIST + 0.51).time
+    tau = np.column_stack([0.1 * np.sin(2 * np.pi * 2000 * t)] * 3)
+    metrics = compute_metrics(synthetic(horizon=T_DIST + 0.51, tau=tau), T_S,
+                              T_DIST)
+    assert metrics["tau_hf_rms_Nm"] == pytest.approx([0.1 / math.sqrt(2)] * 3,
+                                                      rel=0.02)
