@@ -168,9 +168,9 @@ def compute_metrics(result, settling_time=1.0, disturbance_time=None,
     dict
         The keys of :data:`METRIC_KEYS`, design.md section 11's; among
         them ``sliding_max_steady``, the largest ``abs(S)`` per joint
-        (rad/s) in the chattering index's window. Per-joint values are lists of
-        3; a value that the run cannot define (no disturbance, too short a
-        run, too coarse a log: ``chattering_index`` needs 1 kHz,
+        (rad/s) in the chattering index's window. Per-joint values are
+        lists of 3; a value that the run cannot define (no disturbance, too
+        short a run, too coarse a log: ``chattering_index`` needs 1 kHz,
         ``tau_hf_rms_Nm`` 2 kHz) is None.
     """
     time = np.asarray(result.time)
