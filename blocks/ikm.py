@@ -34,7 +34,7 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .params import BlockParams, Layout, as_vector, check_choice, signals
+from .params import BlockParams, Layout, as_vector, check_flag, signals
 from .robot import (IK_OK, PUMA560, ROBOT_VECTOR_SIZE, RobotModel,
                     check_inverse_kinematics_structure,
                     inverse_kinematics_failure, inverse_kinematics_jet,
@@ -109,8 +109,8 @@ class IKMParams(BlockParams):
         check_robot(self.key("robot"), self.robot)
         check_inverse_kinematics_structure(self.key("robot"), self.robot)
         for name in ("right", "elbow_up"):
-            check_choice(self.key(name), getattr(self, name), (True, False))
-            object.__setattr__(self, name, bool(getattr(self, name)))
+            object.__setattr__(self, name, check_flag(self.key(name),
+                                                      getattr(self, name)))
         object.__setattr__(self, "normal",
                            unit_vector(self.key("normal"), self.normal))
         object.__setattr__(self, "max_condition", float(as_vector(

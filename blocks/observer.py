@@ -54,7 +54,7 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .params import BlockParams, Layout, as_vector, signals
+from .params import BlockParams, Layout, as_vector, check_flag, signals
 from .plant import JOINT_STIFFNESS, MOTOR_INERTIA
 from .robot import (GRAVITY, PUMA560, ROBOT_VECTOR_SIZE, RobotModel, dot3,
                     forward_dynamics_pose)
@@ -128,10 +128,8 @@ class ObserverParams(BlockParams):
                 self.key(name), getattr(self, name), 1, **bounds)[0]))
         object.__setattr__(self, "poles", _hurwitz_poles(self.key("poles"),
                                                          self.poles))
-        if not isinstance(self.saturate, (bool, np.bool_)):
-            raise ValueError(f"{self.key('saturate')}: must be True or "
-                             f"False, got {self.saturate!r}")
-        object.__setattr__(self, "saturate", bool(self.saturate))
+        object.__setattr__(self, "saturate", check_flag(
+            self.key("saturate"), self.saturate))
         for name in ("joint_stiffness", "motor_inertia"):
             object.__setattr__(self, name, as_vector(
                 self.key(name), getattr(self, name), 3, positive=True))

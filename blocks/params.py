@@ -21,7 +21,7 @@ from typing import ClassVar
 import numpy as np
 
 __all__ = ["BlockParams", "as_vector", "as_trailing", "check_choice",
-           "check_keys", "Layout", "signals", "whole_steps"]
+           "check_flag", "check_keys", "Layout", "signals", "whole_steps"]
 
 
 class Layout:
@@ -83,6 +83,9 @@ def as_vector(name, value, size, *, positive=False, nonnegative=False,
         is accepted.
     """
     try:
+        # A flag (true in a scenario file) would pass for 1.0.
+        if np.asarray(value).dtype == bool:
+            raise TypeError
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise ValueError(
@@ -106,6 +109,17 @@ def as_vector(name, value, size, *, positive=False, nonnegative=False,
     array = array.copy()
     array.setflags(write=False)
     return array
+
+
+def check_flag(name, value):
+    """Return `value` as a bool if it is one (numpy's too), else raise.
+
+    ``1`` and ``0`` are refused: a flag given as a number is more likely a
+    misplaced value than a choice.
+    """
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name}: must be True or False, got {value!r}")
+    return bool(value)
 
 
 def check_choice(name, value, choices):

@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from flexforce.analysis import linear_blocks
@@ -67,3 +68,23 @@ def test_overrides_change_only_the_fields_they_name():
     assert changed.payload_time == default.payload_time
     assert (changed.joint_stiffness == default.joint_stiffness).all()
     assert plant.PlantParams.replaced().payload_time == default.payload_time
+
+
+@pytest.mark.parametrize("params_class, field, key", [
+    (ikm.IKMParams, "right", "ikm_right"),
+    (ikm.IKMParams, "elbow_up", "ikm_elbow_up"),
+    (observer.ObserverParams, "saturate", "obs_saturate"),
+])
+@pytest.mark.parametrize("value", [1, 0, 1.0, "yes", None])
+def test_a_flag_takes_true_or_false_only(params_class, field, key, value):
+    with pytest.raises(ValueError, match=rf"^{key}: must be True or False, "
+                                         rf"got {value!r}$"):
+        params_class(**{field: value})
+    assert getattr(params_class(**{field: np.bool_(False)}), field) is False
+
+
+@pytest.mark.parametrize("value", [True, [True, False, True], np.bool_(1)])
+def test_a_flag_is_not_a_number(value):
+    with pytest.raises(ValueError, match=r"^plant_joint_damping: must be a "
+                                         r"number or a list of 3 numbers"):
+        plant.PlantParams(joint_damping=value)
