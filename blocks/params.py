@@ -150,6 +150,26 @@ class BlockParams:
     # Field names that are not their key's suffix (``lam`` -> ``lambda``).
     renamed: ClassVar[dict] = {}
 
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        # In the subclass's own namespace, @dataclass keeps this __eq__
+        # instead of writing one that compares array fields with ==, whose
+        # truth value numpy refuses.
+        cls.__eq__ = BlockParams._equal
+
+    def _equal(self, other):
+        """Equal type and equal fields, arrays compared element by element."""
+        if type(other) is not type(self):
+            return NotImplemented
+        for f in dataclasses.fields(self):
+            mine, theirs = getattr(self, f.name), getattr(other, f.name)
+            if isinstance(mine, np.ndarray) or isinstance(theirs, np.ndarray):
+                if not np.array_equal(mine, theirs):
+                    return False
+            elif mine != theirs:
+                return False
+        return True
+
     @classmethod
     def replaced(cls, params=None, **overrides):
         """Return `params` (by default ``cls()``) with fields changed.

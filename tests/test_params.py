@@ -88,3 +88,25 @@ def test_a_flag_is_not_a_number(value):
     with pytest.raises(ValueError, match=r"^plant_joint_damping: must be a "
                                          r"number or a list of 3 numbers"):
         plant.PlantParams(joint_damping=value)
+
+
+def test_params_compare_field_by_field():
+    # dataclass's own __eq__ would compare the array fields with ==, and
+    # numpy refuses the truth value of the result.
+    assert plant.PlantParams() == plant.PlantParams()
+    assert plant.PlantParams() != plant.PlantParams(
+        joint_stiffness=(7.61e5, 7.16e5, 2.0e5))
+    assert plant.PlantParams() != plant.PlantParams(payload_mass=1.0)
+    assert super_twisting.SuperTwistingParams() != \
+        linear_blocks.LinearControllerParams()
+    assert plant.PlantParams() != "plant"
+
+
+def test_scenarios_with_equal_blocks_are_equal():
+    from flexforce.diagrams.scenario import default_scenario
+    base = default_scenario()
+    same = base.replace(stc=super_twisting.SuperTwistingParams())
+    other = base.replace(stc=super_twisting.SuperTwistingParams(alpha=500.0))
+    assert base.stc is not same.stc
+    assert base == same
+    assert base != other
