@@ -789,9 +789,15 @@ def _check_rules(rules):
     return rules.as_array()
 
 
-def _flat(arrays):
-    arrays = np.broadcast_arrays(*(np.asarray(a, dtype=float)
-                                   for a in arrays))
+def _flat(arrays, names):
+    arrays = [np.asarray(a, dtype=float) for a in arrays]
+    try:
+        arrays = np.broadcast_arrays(*arrays)
+    except ValueError:
+        shapes = ", ".join(f"{name} {a.shape}"
+                           for name, a in zip(names, arrays))
+        raise ValueError(f"{', '.join(names)}: must broadcast together, "
+                         f"got shapes {shapes}") from None
     # Copies, writable whatever the caller gave: numba compiles a batch
     # loop once per read-only flag of its arguments, and numpy 1.26 warns
     # (FutureWarning) when numba reads the flag of a broadcast view.
@@ -816,6 +822,11 @@ def fuzzy_surface(s_n, ds_n, rules=DEFAULT):
         MIN-MAX inference with centroid defuzzification, the broadcast
         shape of the inputs.
 
+    Raises
+    ------
+    ValueError
+        If `s_n` and `ds_n` do not broadcast together.
+
     Examples
     --------
     >>> abs(float(fuzzy_surface(0.0, 0.0))) < 1e-15
@@ -826,7 +837,7 @@ def fuzzy_surface(s_n, ds_n, rules=DEFAULT):
     array([0.5, 1. ])
     """
     packed = _check_rules(rules)
-    shape, (s, ds) = _flat((s_n, ds_n))
+    shape, (s, ds) = _flat((s_n, ds_n), ("s_n", "ds_n"))
     return _surface_batch(s, ds, packed).reshape(shape)[()]
 
 
@@ -852,7 +863,8 @@ def fuzzy_sign(S, dS, phi_s, phi_ds, rules=DEFAULT):
     Raises
     ------
     ValueError
-        If `phi_s` or `phi_ds` is not a finite number > 0 everywhere.
+        If `phi_s` or `phi_ds` is not a finite number > 0 everywhere, or
+        the arguments do not broadcast together.
     """
     packed = _check_rules(rules)
     for name, value in (("phi_s", phi_s), ("phi_ds", phi_ds)):
@@ -864,7 +876,7 @@ def fuzzy_sign(S, dS, phi_s, phi_ds, rules=DEFAULT):
             widths = np.array(np.nan)
         if not np.all(np.isfinite(widths) & (widths > 0)):
             raise ValueError(f"{name}: must be finite and > 0, got {value!r}")
-    shape, flat = _flat((S, dS, phi_s, phi_ds))
+    shape, flat = _flat((S, dS, phi_s, phi_ds), ("S", "dS", "phi_s", "phi_ds"))
     return _sign_batch(*flat, packed).reshape(shape)[()]
 
 

@@ -786,3 +786,13 @@ def test_tiny_clip_level_gives_the_flat_plateaus_centroid():
                        output_universe=(-1.0, 1.0, 26))
     s_n = -1 + 1e-13
     assert fuzzy_surface(s_n, 0.0, rules) == pytest.approx(-0.96, abs=1e-12)
+
+
+def test_arguments_that_do_not_broadcast_are_named_with_their_shapes():
+    with pytest.raises(ValueError, match=r"^S, dS, phi_s, phi_ds: must "
+                                         r"broadcast together, got shapes S "
+                                         r"\(2,\), dS \(3,\), phi_s \(\), "
+                                         r"phi_ds \(\)$"):
+        fuzzy_sign(np.zeros(2), np.zeros(3), 1e-3, 0.1)
+    with pytest.raises(ValueError, match=r"^s_n, ds_n: must broadcast"):
+        fuzzy_surface(np.zeros((2, 3)), np.zeros(2))
