@@ -99,6 +99,12 @@ class PackageStampLocator(caching._CacheLocator):
         The one of numba's locators that takes the function.
     """
 
+    # Marks this class in copies of this module too: sources imported under
+    # a second name (``blocks.fuzzy`` beside ``flexforce.blocks.fuzzy``, as
+    # ``pytest --doctest-modules blocks`` from a checkout does) register a
+    # second class, which must not wrap this one, nor this one it.
+    stamps_flexforce = True
+
     def __init__(self, inner):
         self._inner = inner
 
@@ -120,7 +126,7 @@ class PackageStampLocator(caching._CacheLocator):
             return None
         for locator_class in [*_CacheImpl._locator_classes,
                               _TemporaryLocator]:
-            if locator_class is cls:
+            if getattr(locator_class, "stamps_flexforce", False):
                 continue
             inner = locator_class.from_function(py_func, py_file)
             if inner is not None:

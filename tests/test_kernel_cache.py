@@ -85,3 +85,27 @@ def test_no_writable_cache_of_numba_falls_back_to_the_temporary_directory(
                                                 robot.__file__)
     assert locator.get_cache_path().startswith(str(tmp_path))
     assert locator.get_source_stamp()[1] == compiled_sources_digest()
+
+
+_TWO_NAMES = """
+import sys
+import numpy as np
+from flexforce.blocks import kernel_cache
+# The sources under a second name too, as pytest --doctest-modules blocks
+# imports them from a checkout.
+sys.path.insert(0, str(kernel_cache.PACKAGE_DIRECTORIES[0].parent))
+import blocks.robot
+from flexforce.blocks import robot
+print(robot.dot3(np.ones(3), np.ones(3)),
+      blocks.robot.dot3(np.ones(3), np.ones(3)))
+"""
+
+
+def test_sources_imported_under_two_names_still_compile(tmp_path):
+    # Each name registers a locator class of its own; each used to wrap
+    # the other's, without end (RecursionError).
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    done = subprocess.run([sys.executable, "-c", _TWO_NAMES], env=env,
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split() == ["3.0", "3.0"]
